@@ -350,14 +350,14 @@ if __name__ == "__main__":
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
 
     envs = make_envs(args, run_name)
-    writer = make_writer(args, run_name)
-    if args.track:
+    if args.track:  # before the writer, so that wandb mirrors its TensorBoard events
         try:
             import wandb
         except ImportError as e:
             sys.exit(f"error: --track needs wandb ({e}); fix: pip install wandb")
         wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
                    config=vars(args), name=run_name, monitor_gym=True, save_code=True)
+    writer = make_writer(args, run_name)
 
     obs_dim = int(np.prod(envs.single_observation_space.shape))
     action_dim = int(np.prod(envs.single_action_space.shape))

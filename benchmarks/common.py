@@ -1,0 +1,26 @@
+"""What the benchmarks and the tests share: the repo's scripts, and reading runs back."""
+
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+# the five scripts, in the order of the issues that add them; any not yet written is skipped
+ALL_SCRIPTS = ["ppo_continuous.py", "rpo_continuous.py", "rpo_anneal.py", "ppo_entropy_sweep.py", "rad_drac_ppo.py"]
+SCRIPTS = [s for s in ALL_SCRIPTS if (ROOT / s).exists()]
+
+
+def read_scalars(run_dir):
+    """{tag: [(step, value), ...]} for every scalar under run_dir (one run's folder)."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    scalars = {}
+    for events in sorted(Path(run_dir).rglob("events.out.tfevents.*")):
+        acc = EventAccumulator(str(events), size_guidance={"scalars": 0})
+        acc.Reload()
+        for tag in acc.Tags()["scalars"]:
+            scalars.setdefault(tag, []).extend((e.step, e.value) for e in acc.Scalars(tag))
+    return scalars
+
+
+def run_dirs(root):
+    """The run folders (those holding event files) under root."""
+    return sorted({p.parent for p in Path(root).rglob("events.out.tfevents.*")})

@@ -1,0 +1,72 @@
+"""Training steps/s of each script against the environment alone, in one run.
+
+    python benchmarks/throughput.py --env-id HalfCheetah-v4 --steps 40960
+
+The environment is stepped with random actions through the scripts' own wrapper chain
+(`make_envs` of ppo_continuous.py: the same vector env, wrappers and autoreset), before and after
+the training runs; the table gives the mean of the two. Each script then trains for `--steps` steps at
+its defaults (1 env, 2048 steps, 32 minibatches, 10 epochs) as its own process, exactly as a user runs
+it, and its steps/s is the last `charts/SPS` it logged (global steps over wall time since the start
+of training, first iteration included). The ratio is training steps/s over env-only steps/s.
+"""
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from benchmarks.common import ROOT, SCRIPTS, read_scalars  # noqa: E402
+
+
+def env_only_sps(env_id, steps, seed=1):
+    """Steps/s of the scripts' wrapper chain under random actions."""
+    import ppo_continuous
+
+    args = ppo_continuous.check_args(ppo_continuous.Args(env_id=env_id, seed=seed))
+    envs = ppo_continuous.make_envs(args, "throughput")
+    envs.reset(seed=seed)
+    envs.action_space.seed(seed)
+    actions = [envs.action_space.sample() for _ in range(steps // args.num_envs)]
+    start = time.perf_counter()
+    for action in actions:
+        envs.step(action)
+    elapsed = time.perf_counter() - start
+    envs.close()
+    return steps / elapsed
+
+
+def training_sps(script, env_id, steps, extra=()):
+    with tempfile.TemporaryDirectory() as workdir:
+        cmd = [sys.executable, str(ROOT / script), "--env-id", env_id, "--total-timesteps", str(steps), *extra]
+        subprocess.run(cmd, cwd=workdir, check=True, stdout=subprocess.DEVNULL)
+        return read_scalars(Path(workdir) / "runs")["charts/SPS"][-1][1]
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--env-id", default="HalfCheetah-v4")
+    parser.add_argument("--steps", type=int, default=40960, help="steps per measurement")
+    parser.add_argument("--scripts", nargs="+", default=SCRIPTS)
+    parser.add_argument("--extra", nargs=argparse.REMAINDER, default=[], help="flags passed to every script")
+    args = parser.parse_args()
+
+    before = env_only_sps(args.env_id, args.steps)
+    rows = [(script, training_sps(script, args.env_id, args.steps, args.extra)) for script in args.scripts]
+    env_sps = float(np.mean([before, env_only_sps(args.env_id, args.steps)]))
+
+    print(f"{args.env_id}, {args.steps} steps, {os.cpu_count()} cores")
+    print("| run | steps/s | training / env-only |")
+    print("|-|-|-|")
+    print(f"| env only (random actions, same wrapper chain) | {env_sps:,.0f} | 1.00 |")
+    for script, sps in rows:
+        print(f"| {script} {' '.join(args.extra)} | {sps:,.0f} | {sps / env_sps:.2f} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,45 @@
+"""Helpers shared by the tests: load a script as a module, run it as a user does, read its run back."""
+
+import importlib.util
+import os
+import subprocess
+import sys
+
+import pytest
+
+from benchmarks.common import ROOT, SCRIPTS, read_scalars, run_dirs
+
+# a small but complete configuration: a few iterations of every part of the loop
+SMALL = ["--num-steps", "128", "--num-minibatches", "4", "--update-epochs", "2"]
+
+
+def load_script(script):
+    """Import a script as a module (its training sits under __main__, so nothing runs)."""
+    name = script[: -len(".py")]
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, ROOT / script)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        sys.modules[name] = module
+    return sys.modules[name]
+
+
+def run_script(script, *flags, cwd, env=None, path=None):
+    """Run a script as its own process, the way a user runs it; returns the CompletedProcess."""
+    full_env = {**os.environ, "PYTHONWARNINGS": "ignore", **(env or {})}
+    return subprocess.run([sys.executable, str(path or ROOT / script), *flags], cwd=cwd, env=full_env,
+                          capture_output=True, text=True, timeout=600)
+
+
+def train(script, tmp_path, *flags):
+    """Run a short training in tmp_path and return the scalars of its one run."""
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    result = run_script(script, *flags, cwd=tmp_path)
+    assert result.returncode == 0, result.stderr[-3000:]
+    (run_dir,) = run_dirs(tmp_path / "runs")
+    return read_scalars(run_dir)
+
+
+@pytest.fixture(params=SCRIPTS)
+def script(request):
+    return request.param

@@ -1,0 +1,156 @@
+"""The Agent: RPO's perturbation (only in the update, bounded, zero-mean, independent), the paper's
+Gaussian identity, the three action distributions against their closed forms, and the fast paths."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import load_script
+
+OBS_DIM, ACT_DIM, ALPHA = 5, 3, 0.5
+EULER_GAMMA = 0.5772156649015329
+
+
+def make_agent(dist="normal", alpha=ALPHA, seed=0):
+    torch.manual_seed(seed)
+    agent = load_script("rpo_continuous.py").Agent(OBS_DIM, ACT_DIM, dist, alpha)
+    with torch.no_grad():  # a non-trivial scale, different per dimension
+        agent.actor_logstd.copy_(torch.tensor([[-0.5, 0.0, 0.4]]))
+    return agent
+
+
+def perturbation(agent, x):
+    """z = perturbed location - location, as the update sees it."""
+    with torch.no_grad():
+        return agent.get_dist(x, perturb=True).loc - agent.actor_mean(x)
+
+
+def test_rollout_is_not_perturbed():
+    agent, x = make_agent(), torch.randn(64, OBS_DIM)
+    with torch.no_grad():
+        mean = agent.actor_mean(x)
+        assert torch.equal(agent.get_dist(x).loc, mean)
+        noise = torch.randn(64, ACT_DIM)
+        assert torch.equal(agent.get_action(x, noise), mean + agent.actor_logstd.exp() * noise)
+        # sampling without an action: the log-probability is that of the unperturbed policy
+        torch.manual_seed(3)
+        action, logprob, _, _ = agent.get_action_and_value(x)
+        assert torch.allclose(logprob, agent.get_dist(x).log_prob(action).sum(1))
+
+
+def test_update_is_perturbed_within_alpha():
+    agent, x = make_agent(), torch.randn(20000, OBS_DIM)
+    z = perturbation(agent, x)
+    assert z.shape == (20000, ACT_DIM) and z.device == x.device
+    assert z.abs().max() <= ALPHA
+    assert z.abs().max() > 0.99 * ALPHA  # the whole interval is used
+    assert z.mean().abs() < 0.01  # zero mean; the standard error is ~0.0017
+    assert abs(z.var().item() - ALPHA**2 / 3) < 0.003  # uniform's variance
+    # independent per sample and per dimension
+    corr = np.corrcoef(z.numpy().T)
+    assert np.abs(corr - np.eye(ACT_DIM)).max() < 0.05
+    assert abs(np.corrcoef(z[:-1, 0], z[1:, 0])[0, 1]) < 0.05
+    # the update's log-probability differs from the rollout's
+    action = torch.randn(20000, ACT_DIM)
+    with torch.no_grad():
+        _, new_logprob, _, _ = agent.get_action_and_value(x, action)
+        assert not torch.allclose(new_logprob, agent.get_dist(x).log_prob(action).sum(1))
+
+
+def test_fresh_draw_every_call():
+    agent, x = make_agent(), torch.randn(8, OBS_DIM)
+    assert not torch.equal(perturbation(agent, x), perturbation(agent, x))
+
+
+def test_alpha_zero_draws_nothing():
+    agent, x, action = make_agent(alpha=0.0), torch.randn(64, OBS_DIM), torch.randn(64, ACT_DIM)
+    state = torch.get_rng_state()
+    with torch.no_grad():
+        _, logprob, _, _ = agent.get_action_and_value(x, action)
+    assert torch.equal(torch.get_rng_state(), state)
+    assert torch.equal(logprob, agent.get_dist(x).log_prob(action).sum(1))
+
+
+def test_gaussian_identity_monte_carlo():
+    """Paper eq. (B.2): E_z[-log N(a | mu + z, sigma)] = -log N(a | mu, sigma) + alpha^2 / (6 sigma^2)."""
+    agent = make_agent()
+    draws = 200_000
+    x = torch.randn(1, OBS_DIM).expand(draws, OBS_DIM)
+    action = torch.tensor([[0.3, -0.7, 1.1]]).expand(draws, ACT_DIM)
+    with torch.no_grad():
+        nll = -agent.get_dist(x, perturb=True).log_prob(action)  # per dimension
+        expected = -agent.get_dist(x[:1]).log_prob(action[:1]) + ALPHA**2 / (6 * agent.actor_logstd.exp() ** 2)
+    # the z^2 term has standard deviation ~alpha^2 / (sqrt(5) 3 sigma^2) / sqrt(draws): ~3e-4 here
+    assert torch.allclose(nll.mean(0), expected[0], atol=3e-3)
+    # and the penalty is really there: without it the means would differ by alpha^2 / (6 sigma^2) >= 0.015
+    assert (nll.mean(0) - (expected[0] - ALPHA**2 / (6 * agent.actor_logstd.exp()[0] ** 2))).min() > 0.01
+
+
+@pytest.mark.parametrize("dist", ["normal", "laplace", "gumbel"])
+def test_distributions_against_closed_forms(dist):
+    agent, x, action = make_agent(dist, alpha=0.0), torch.randn(32, OBS_DIM), torch.randn(32, ACT_DIM)
+    with torch.no_grad():
+        _, logprob, entropy, value = agent.get_action_and_value(x, action)
+        loc, log_scale = agent.actor_mean(x).double(), agent.actor_logstd.double()
+    scale, a = log_scale.exp(), action.double()
+    if dist == "normal":
+        lp = -((a - loc) ** 2) / (2 * scale**2) - log_scale - 0.5 * math.log(2 * math.pi)
+        ent = 0.5 + 0.5 * math.log(2 * math.pi) + log_scale
+    elif dist == "laplace":
+        lp = -(a - loc).abs() / scale - math.log(2) - log_scale
+        ent = 1 + math.log(2) + log_scale
+    else:
+        z = (a - loc) / scale
+        lp = -(z + torch.exp(-z)) - log_scale
+        ent = log_scale + 1 + EULER_GAMMA
+    assert torch.allclose(logprob.double(), lp.sum(1), atol=1e-4)
+    assert torch.allclose(entropy.double(), ent.sum(1).expand(32), atol=1e-5)
+    assert value.shape == (32, 1)
+
+
+@pytest.mark.parametrize("dist, mean_shift, var", [("normal", 0.0, 1.0), ("laplace", 0.0, 2.0),
+                                                    ("gumbel", EULER_GAMMA, math.pi**2 / 6)])
+def test_rollout_noise_is_a_sample_of_the_family(dist, mean_shift, var):
+    """loc + scale * (standard sample) has the family's mean and variance at that location and scale."""
+    agent, x = make_agent(dist), torch.randn(1, OBS_DIM)
+    torch.manual_seed(0)
+    noise = agent.dist(torch.zeros(ACT_DIM), torch.ones(ACT_DIM), validate_args=False).sample((100_000,))
+    with torch.no_grad():
+        actions = agent.get_action(x.expand(100_000, OBS_DIM), noise)
+        loc, scale = agent.actor_mean(x)[0], agent.actor_logstd.exp()[0]
+    assert torch.allclose(actions.mean(0), loc + scale * mean_shift, atol=0.03)
+    assert torch.allclose(actions.var(0), scale**2 * var, rtol=0.05)
+
+
+def test_numpy_policy_matches_torch():
+    agent, x, noise = make_agent(), torch.randn(7, OBS_DIM), torch.randn(7, ACT_DIM)
+    with torch.no_grad():
+        expected = agent.get_action(x, noise).numpy()
+    assert np.allclose(agent.numpy_policy()(x.numpy(), noise.numpy()), expected, atol=1e-6)
+
+
+def test_flat_parameters_train_like_separate_ones():
+    """One Adam on the flat buffer gives the same parameters as Adam on each tensor."""
+    module = load_script("rpo_continuous.py")
+    separate, flat_agent = make_agent(alpha=0.0), make_agent(alpha=0.0)
+    flat = module.flatten_parameters(flat_agent)
+    opt_separate = torch.optim.Adam(separate.parameters(), lr=1e-2, eps=1e-5)
+    opt_flat = torch.optim.Adam([flat], lr=1e-2, eps=1e-5, fused=True)
+    x, action = torch.randn(64, OBS_DIM), torch.randn(64, ACT_DIM)
+    for _ in range(20):
+        for agent, opt, params in ((separate, opt_separate, list(separate.parameters())), (flat_agent, opt_flat, flat)):
+            _, logprob, _, value = agent.get_action_and_value(x, action)
+            loss = -logprob.mean() + value.pow(2).mean()
+            if params is flat:
+                flat.grad.zero_()
+            else:
+                opt.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(params, 0.5)
+            opt.step()
+    for p, q in zip(separate.parameters(), flat_agent.parameters()):
+        assert torch.allclose(p, q, atol=1e-5)
+    assert not torch.allclose(separate.actor_logstd, make_agent(alpha=0.0).actor_logstd)  # it did train
+    assert flat_agent.actor_logstd.data_ptr() >= flat.data_ptr()  # a view into the buffer

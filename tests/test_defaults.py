@@ -1,0 +1,52 @@
+"""Every script's defaults are the paper's Table 2, and the fields the scripts share agree."""
+
+import dataclasses
+
+from conftest import SCRIPTS, load_script
+
+TABLE_2 = {
+    "num_steps": 2048,  # number of rollout steps
+    "learning_rate": 3e-4,
+    "gamma": 0.99,
+    "gae_lambda": 0.95,
+    "num_minibatches": 32,
+    "update_epochs": 10,
+    "norm_adv": True,  # advantages normalization
+    "clip_coef": 0.2,  # surrogate clipping coefficient
+    "clip_vloss": True,
+    "vf_coef": 0.5,
+}
+COMMON = {"seed": 1, "num_envs": 1, "total_timesteps": 1_000_000, "env_id": "HalfCheetah-v4", "dist": "normal",
+          "torch_deterministic": True, "cuda": True, "track": False, "capture_video": False, "anneal_lr": True,
+          "ent_coef": 0.0, "max_grad_norm": 0.5, "target_kl": None, "bootstrap_truncated": False}
+RPO_ALPHA = {"ppo_continuous.py": 0.0, "rpo_continuous.py": 0.5, "rpo_anneal.py": 0.5,
+             "ppo_entropy_sweep.py": 0.0, "rad_drac_ppo.py": 0.0}
+
+
+def test_table_2_defaults(script):
+    args = load_script(script).Args()
+    for field, value in {**TABLE_2, **COMMON}.items():
+        assert getattr(args, field) == value, (script, field)
+    assert args.rpo_alpha == RPO_ALPHA[script]
+    assert args.exp_name == script[: -len(".py")]
+
+
+def test_runtime_fields_are_computed():
+    module = load_script("ppo_continuous.py")
+    args = module.check_args(module.Args())
+    assert (args.batch_size, args.minibatch_size, args.num_iterations) == (2048, 64, 1_000_000 // 2048)
+
+
+def test_every_field_is_documented(script):
+    source = (load_script(script).__file__)
+    text = open(source).read()
+    for field in dataclasses.fields(load_script(script).Args):
+        line = next(i for i, l in enumerate(text.splitlines()) if l.strip().startswith(f"{field.name}:"))
+        assert text.splitlines()[line + 1].strip().startswith('"""'), (script, field.name)
+
+
+def test_scripts_share_their_fields():
+    fields = {s: [f.name for f in dataclasses.fields(load_script(s).Args)] for s in SCRIPTS}
+    base = set(fields["ppo_continuous.py"])
+    for s, names in fields.items():
+        assert base <= set(names), (s, base - set(names))

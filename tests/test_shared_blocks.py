@@ -1,0 +1,47 @@
+"""The scripts repeat each other on purpose: the blocks they share must be the same code in every
+file, so that a fix in one is a fix in all. Compared as syntax trees (comments and layout aside)."""
+
+import ast
+
+import pytest
+
+from conftest import ROOT, SCRIPTS
+
+# every top-level function and class but Args (whose defaults differ by design)
+SHARED = ["DISTRIBUTIONS", "check_args", "import_env_family", "make_env", "make_envs", "layer_init", "Agent",
+          "flatten_parameters", "compute_gae", "explained_variance", "make_writer", "ppo_loss", "ratio_stats"]
+
+
+def top_level(script):
+    """{name: syntax-tree dump} of a script's top-level definitions."""
+    tree = ast.parse((ROOT / script).read_text())
+    blocks = {}
+    for node in tree.body:
+        if isinstance(node, (ast.FunctionDef, ast.ClassDef)):
+            blocks[node.name] = ast.dump(node)
+        elif isinstance(node, ast.Assign) and isinstance(node.targets[0], ast.Name):
+            blocks[node.targets[0].id] = ast.dump(node)
+    return blocks
+
+
+@pytest.mark.parametrize("name", SHARED)
+def test_shared_block_is_identical(name):
+    dumps = {script: top_level(script).get(name) for script in SCRIPTS}
+    reference = dumps["ppo_continuous.py"]
+    assert reference is not None
+    for script, dump in dumps.items():
+        assert dump == reference, f"{name} in {script} differs from ppo_continuous.py"
+
+
+def without_docstring_and_args(script):
+    tree = ast.parse((ROOT / script).read_text())
+    return [ast.dump(node) for node in tree.body[1:] if not (isinstance(node, ast.ClassDef) and node.name == "Args")]
+
+
+def test_rpo_is_ppo_but_for_docstring_and_defaults():
+    assert without_docstring_and_args("rpo_continuous.py") == without_docstring_and_args("ppo_continuous.py")
+    ppo, rpo = (next(n for n in ast.parse((ROOT / s).read_text()).body if getattr(n, "name", "") == "Args")
+                for s in ("ppo_continuous.py", "rpo_continuous.py"))
+    differing = [a.target.id for a, b in zip(ppo.body, rpo.body)
+                 if isinstance(a, ast.AnnAssign) and ast.dump(a) != ast.dump(b)]
+    assert differing == ["rpo_alpha"]  # exp_name is the file's stem in both: the same expression
