@@ -90,12 +90,12 @@ class Args:
     bootstrap_truncated: bool = False
     """bootstrap from the value of the final observation at a truncation (default: treat it as a termination, as the paper did)"""
 
-    # to be filled in runtime
-    batch_size: int = 0
+    # to be filled in runtime (not flags)
+    batch_size: tyro.conf.Suppress[int] = 0
     """the batch size (computed in runtime)"""
-    minibatch_size: int = 0
+    minibatch_size: tyro.conf.Suppress[int] = 0
     """the mini-batch size (computed in runtime)"""
-    num_iterations: int = 0
+    num_iterations: tyro.conf.Suppress[int] = 0
     """the number of iterations (computed in runtime)"""
 
 
@@ -115,7 +115,10 @@ def check_args(args):
             f"{args.batch_size} (num_envs x num_steps); pick a divisor, e.g. 32 for 2048"
         )
     args.minibatch_size = args.batch_size // args.num_minibatches
-    args.num_iterations = max(1, args.total_timesteps // args.batch_size)
+    args.num_iterations = args.total_timesteps // args.batch_size
+    if args.num_iterations == 0:
+        sys.exit(f"error: --total-timesteps {args.total_timesteps} is less than one rollout of {args.batch_size} "
+                 "steps (num_envs x num_steps); raise it or lower --num-steps")
     return args
 
 

@@ -16,6 +16,8 @@ BAD_INPUT = [
     (["--rpo-alpha", "-0.1"], "--rpo-alpha must be >= 0"),
     (["--num-minibatches", "30"], "does not divide the batch"),
     (["--dist", "cauchy"], "unknown --dist"),
+    (["--total-timesteps", "1000"], "less than one rollout"),
+    (["--num-envs", "0"], "--num-envs must be >= 1"),
 ]
 
 
