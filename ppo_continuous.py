@@ -339,8 +339,8 @@ def ratio_stats(logratio, clip_coef):
     return (-logratio).mean(), ((ratio - 1) - logratio).mean(), ((ratio - 1.0).abs() > clip_coef).float().mean()
 
 
-if __name__ == "__main__":
-    args = check_args(tyro.cli(Args))
+def train(args):
+    """One training run of `args` (checked by `check_args`); returns its run folder's name."""
     run_name = f"{args.env_id.replace('/', '-')}__{args.exp_name}__{args.seed}__{int(time.time())}"
 
     # TRY NOT TO MODIFY: seeding
@@ -451,6 +451,9 @@ if __name__ == "__main__":
             value_loss, policy_loss, entropy = torch.stack(mb_losses).mean(0).tolist()
             # minibatches are equal in size: the mean of their means is the mean over all their samples
             old_approx_kl, approx_kl, clipfrac = torch.stack(ratio_stats(torch.cat(mb_logratios), args.clip_coef)).tolist()
+            if not np.isfinite([value_loss, policy_loss, entropy]).all():
+                raise FloatingPointError(f"non-finite loss at iteration {iteration} (global step {global_step}): "
+                                         f"value {value_loss}, policy {policy_loss}, entropy {entropy}")
             writer.add_scalar("charts/learning_rate", lr_now, global_step)
             writer.add_scalar("charts/rpo_alpha", agent.rpo_alpha, global_step)
             writer.add_scalar("losses/value_loss", value_loss, global_step)
@@ -464,6 +467,16 @@ if __name__ == "__main__":
             writer.add_scalar("charts/SPS", sps, global_step)
             if iteration % 10 == 0 or iteration == args.num_iterations:
                 print(f"iteration {iteration}/{args.num_iterations} global_step={global_step} SPS={sps}", flush=True)
-    finally:
+    finally:  # what was logged stays on disk, whatever ended the run
         envs.close()
         writer.close()
+        if args.track:
+            wandb.finish()
+    return run_name
+
+
+if __name__ == "__main__":
+    try:
+        train(check_args(tyro.cli(Args)))
+    except FloatingPointError as e:
+        sys.exit(f"error: {e}")

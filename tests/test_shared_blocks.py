@@ -8,7 +8,7 @@ import pytest
 from conftest import ROOT, SCRIPTS
 
 # every top-level function and class but Args (whose defaults differ by design)
-SHARED = ["DISTRIBUTIONS", "check_args", "import_env_family", "make_env", "make_envs", "layer_init", "Agent",
+SHARED = ["DISTRIBUTIONS", "train", "check_args", "import_env_family", "make_env", "make_envs", "layer_init", "Agent",
           "flatten_parameters", "compute_gae", "explained_variance", "make_writer", "ppo_loss", "ratio_stats"]
 
 
