@@ -6,10 +6,13 @@ ROOT = Path(__file__).resolve().parent.parent
 # the five scripts, in the order of the issues that add them; any not yet written is skipped
 ALL_SCRIPTS = ["ppo_continuous.py", "rpo_continuous.py", "rpo_anneal.py", "ppo_entropy_sweep.py", "rad_drac_ppo.py"]
 SCRIPTS = [s for s in ALL_SCRIPTS if (ROOT / s).exists()]
+# the flags that make a script train a single run (the sweep trains one per coefficient)
+ONE_RUN = {"ppo_entropy_sweep.py": ["--ent-coefs", "0.01"]}
 
 
-def read_scalars(run_dir):
-    """{tag: [(step, value), ...]} for every scalar under run_dir (one run's folder)."""
+def read_scalars(run_dir, wall_time=False):
+    """{tag: [(step, value), ...]} for every scalar under run_dir (one run's folder);
+    with wall_time, [(step, value, wall time in seconds), ...]."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     scalars = {}
@@ -17,7 +20,8 @@ def read_scalars(run_dir):
         acc = EventAccumulator(str(events), size_guidance={"scalars": 0})
         acc.Reload()
         for tag in acc.Tags()["scalars"]:
-            scalars.setdefault(tag, []).extend((e.step, e.value) for e in acc.Scalars(tag))
+            scalars.setdefault(tag, []).extend(
+                (e.step, e.value, e.wall_time) if wall_time else (e.step, e.value) for e in acc.Scalars(tag))
     return scalars
 
 

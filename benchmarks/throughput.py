@@ -4,10 +4,12 @@
 
 The environment is stepped with random actions through the scripts' own wrapper chain
 (`make_envs` of ppo_continuous.py: the same vector env, wrappers and autoreset), before and after
-the training runs; the table gives the mean of the two. Each script then trains for `--steps` steps at
-its defaults (1 env, 2048 steps, 32 minibatches, 10 epochs) as its own process, exactly as a user runs
-it, and its steps/s is the last `charts/SPS` it logged (global steps over wall time since the start
-of training, first iteration included). The ratio is training steps/s over env-only steps/s.
+the training runs; the table gives the mean of the two. Each script trains for `--steps` steps at its
+defaults (1 env, 2048 steps, 32 minibatches, 10 epochs) as its own process, exactly as a user runs it.
+Its steps/s is the steady state: steps over wall time from the end of the first iteration to the end
+of the last (read from the run's TensorBoard events), so start-up and `--compile`'s compilation are
+left out; its own last `charts/SPS` (first iteration included) is shown beside it. The ratio is
+training steps/s over env-only steps/s.
 """
 
 import argparse
@@ -21,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from benchmarks.common import ROOT, SCRIPTS, read_scalars  # noqa: E402
+from benchmarks.common import ONE_RUN, ROOT, SCRIPTS, read_scalars  # noqa: E402
 
 
 def env_only_sps(env_id, steps, seed=1):
@@ -42,30 +44,36 @@ def env_only_sps(env_id, steps, seed=1):
 
 
 def training_sps(script, env_id, steps, extra=()):
+    """(steps/s after the first iteration, the script's own charts/SPS) of one training run."""
     with tempfile.TemporaryDirectory() as workdir:
-        cmd = [sys.executable, str(ROOT / script), "--env-id", env_id, "--total-timesteps", str(steps), *extra]
+        cmd = [sys.executable, str(ROOT / script), *ONE_RUN.get(script, []), "--env-id", env_id,
+               "--total-timesteps", str(steps), *extra]
         subprocess.run(cmd, cwd=workdir, check=True, stdout=subprocess.DEVNULL)
-        return read_scalars(Path(workdir) / "runs")["charts/SPS"][-1][1]
+        sps = read_scalars(Path(workdir) / "runs", wall_time=True)["charts/SPS"]
+    # logged at the end of each iteration: from the first to the last is the steady state
+    (first_step, _, first_time), (last_step, last_sps, last_time) = sps[0], sps[-1]
+    return (last_step - first_step) / (last_time - first_time), last_sps
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--env-id", default="HalfCheetah-v4")
-    parser.add_argument("--steps", type=int, default=40960, help="steps per measurement")
+    parser.add_argument("--steps", type=int, default=40960, help="training steps per script (at least 2 rollouts)")
     parser.add_argument("--scripts", nargs="+", default=SCRIPTS)
     parser.add_argument("--extra", nargs=argparse.REMAINDER, default=[], help="flags passed to every script")
     args = parser.parse_args()
 
     before = env_only_sps(args.env_id, args.steps)
-    rows = [(script, training_sps(script, args.env_id, args.steps, args.extra)) for script in args.scripts]
+    rows = [(script, *training_sps(script, args.env_id, args.steps, args.extra)) for script in args.scripts]
     env_sps = float(np.mean([before, env_only_sps(args.env_id, args.steps)]))
 
+    extra = " ".join(args.extra)
     print(f"{args.env_id}, {args.steps} steps, {os.cpu_count()} cores")
-    print("| run | steps/s | training / env-only |")
-    print("|-|-|-|")
-    print(f"| env only (random actions, same wrapper chain) | {env_sps:,.0f} | 1.00 |")
-    for script, sps in rows:
-        print(f"| {script} {' '.join(args.extra)} | {sps:,.0f} | {sps / env_sps:.2f} |")
+    print("| run | steps/s | training / env-only | charts/SPS (whole run) |")
+    print("|-|-|-|-|")
+    print(f"| env only (random actions, same wrapper chain) | {env_sps:,.0f} | 1.00 | |")
+    for script, sps, logged in rows:
+        print(f"| {script} {extra} | {sps:,.0f} | {sps / env_sps:.2f} | {logged:,.0f} |")
 
 
 if __name__ == "__main__":

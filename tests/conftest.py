@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from benchmarks.common import ROOT, SCRIPTS, read_scalars, run_dirs
+from benchmarks.common import ONE_RUN, ROOT, SCRIPTS, read_scalars, run_dirs
 
 # a small but complete configuration: a few iterations of every part of the loop
 SMALL = ["--num-steps", "128", "--num-minibatches", "4", "--update-epochs", "2"]
@@ -34,7 +34,7 @@ def run_script(script, *flags, cwd, env=None, path=None):
 def train(script, tmp_path, *flags):
     """Run a short training in tmp_path and return the scalars of its one run."""
     tmp_path.mkdir(parents=True, exist_ok=True)
-    result = run_script(script, *flags, cwd=tmp_path)
+    result = run_script(script, *ONE_RUN.get(script, []), *flags, cwd=tmp_path)
     assert result.returncode == 0, result.stderr[-3000:]
     (run_dir,) = run_dirs(tmp_path / "runs")
     return read_scalars(run_dir)

@@ -2,13 +2,14 @@
 file, so that a fix in one is a fix in all. Compared as syntax trees (comments and layout aside)."""
 
 import ast
+import difflib
 
 import pytest
 
 from conftest import ROOT, SCRIPTS
 
-# every top-level function and class but Args (whose defaults differ by design)
-SHARED = ["DISTRIBUTIONS", "train", "check_args", "import_env_family", "make_env", "make_envs", "layer_init", "Agent",
+# every top-level block the five scripts share; `train` is compared below, Args in test_defaults
+SHARED = ["DISTRIBUTIONS", "check_args", "import_env_family", "make_env", "make_envs", "layer_init", "Agent",
           "flatten_parameters", "compute_gae", "explained_variance", "make_writer", "ppo_loss", "ratio_stats"]
 
 
@@ -45,3 +46,26 @@ def test_rpo_is_ppo_but_for_docstring_and_defaults():
     differing = [a.target.id for a, b in zip(ppo.body, rpo.body)
                  if isinstance(a, ast.AnnAssign) and ast.dump(a) != ast.dump(b)]
     assert differing == ["rpo_alpha"]  # exp_name is the file's stem in both: the same expression
+
+
+MARKERS = ("# RPO-anneal", "# entropy sweep", "# RAD", "# DrAC")
+
+
+def source_of(script, name):
+    text = (ROOT / script).read_text()
+    node = next(n for n in ast.parse(text).body if getattr(n, "name", None) == name)
+    return ast.get_source_segment(text, node).splitlines()
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_train_differs_only_in_marked_changes(script):
+    """A variant's training loop is PPO's but for small changes, each marked with its comment."""
+    base, variant = source_of("ppo_continuous.py", "train"), source_of(script, "train")
+    changed = 0
+    for tag, i1, i2, j1, j2 in difflib.SequenceMatcher(None, base, variant, autojunk=False).get_opcodes():
+        if tag == "equal":
+            continue
+        assert tag == "insert", f"{script} changes or deletes PPO's lines {i1 + 1}-{i2} of train"
+        assert any(marker in line for line in variant[j1:j2] for marker in MARKERS), variant[j1:j2]
+        changed += j2 - j1
+    assert changed <= 30, f"{script}: {changed} added lines in train"

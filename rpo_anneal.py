@@ -1,0 +1,491 @@
+"""RPO-Annealing (paper section 5.2, appendix K): RPO whose alpha decreases linearly to 0.
+
+This file is `ppo_continuous.py` with `rpo_alpha` 0.5 as the starting alpha, lowered before every
+policy update (iteration) along a straight line that reaches exactly 0 at the last one, so the
+perturbation is removed by the end of training; `charts/rpo_alpha` logs the value each update used.
+`--rpo-alpha 0` is exactly `ppo_continuous.py`. The changes are marked `# RPO-anneal:`.
+
+Logged losses (`losses/*`) are means over every minibatch of the iteration, not the last
+minibatch's. `losses/entropy` is the policy's entropy summed over action dimensions; for Normal,
+Laplace and Gumbel it depends only on the learned scale, never on the (perturbed) location.
+"""
+
+import os
+import random
+import sys
+import time
+from dataclasses import dataclass
+from typing import Optional
+
+import gymnasium as gym
+import numpy as np
+import torch
+import torch.nn as nn
+import tyro
+from torch.distributions import Gumbel, Laplace, Normal
+
+DISTRIBUTIONS = {"normal": Normal, "laplace": Laplace, "gumbel": Gumbel}
+
+
+@dataclass
+class Args:
+    exp_name: str = os.path.basename(__file__)[: -len(".py")]
+    """the name of this experiment"""
+    seed: int = 1
+    """seed of the experiment"""
+    torch_deterministic: bool = True
+    """if toggled, `torch.backends.cudnn.deterministic=True`"""
+    cuda: bool = True
+    """if toggled, cuda is used when available (CPU otherwise)"""
+    track: bool = False
+    """if toggled, this experiment is tracked with Weights and Biases"""
+    wandb_project_name: str = "rpo"
+    """the wandb project name"""
+    wandb_entity: Optional[str] = None
+    """the entity (team) of the wandb project"""
+    capture_video: bool = False
+    """whether to capture videos of the agent (env 0) into the `videos/` folder"""
+    compile: bool = False
+    """if toggled, the minibatch loss is compiled with `torch.compile` (startup cost, faster update)"""
+
+    # Algorithm specific arguments (paper, Table 2)
+    env_id: str = "HalfCheetah-v4"
+    """the id of the environment"""
+    total_timesteps: int = 1000000
+    """total timesteps of the experiments"""
+    learning_rate: float = 3e-4
+    """the learning rate of the optimizer"""
+    num_envs: int = 1
+    """the number of parallel game environments"""
+    num_steps: int = 2048
+    """the number of steps to run in each environment per policy rollout"""
+    anneal_lr: bool = True
+    """toggle learning rate annealing for policy and value networks"""
+    gamma: float = 0.99
+    """the discount factor gamma"""
+    gae_lambda: float = 0.95
+    """the lambda for the general advantage estimation"""
+    num_minibatches: int = 32
+    """the number of mini-batches"""
+    update_epochs: int = 10
+    """the K epochs to update the policy"""
+    norm_adv: bool = True
+    """toggles advantages normalization"""
+    clip_coef: float = 0.2
+    """the surrogate clipping coefficient"""
+    clip_vloss: bool = True
+    """toggles whether or not to use a clipped loss for the value function, as per the paper"""
+    ent_coef: float = 0.0
+    """coefficient of the entropy"""
+    vf_coef: float = 0.5
+    """coefficient of the value function"""
+    max_grad_norm: float = 0.5
+    """the maximum norm for the gradient clipping"""
+    target_kl: Optional[float] = None
+    """the target KL divergence threshold"""
+    dist: str = "normal"
+    """the action distribution: normal, laplace or gumbel"""
+    rpo_alpha: float = 0.5  # RPO-anneal: the starting alpha
+    """RPO: the mean is shifted by z ~ U(-rpo_alpha, rpo_alpha) in the update, annealed linearly to 0"""
+    bootstrap_truncated: bool = False
+    """bootstrap from the value of the final observation at a truncation (default: treat it as a termination, as the paper did)"""
+
+    # to be filled in runtime (not flags)
+    batch_size: tyro.conf.Suppress[int] = 0
+    """the batch size (computed in runtime)"""
+    minibatch_size: tyro.conf.Suppress[int] = 0
+    """the mini-batch size (computed in runtime)"""
+    num_iterations: tyro.conf.Suppress[int] = 0
+    """the number of iterations (computed in runtime)"""
+
+
+def check_args(args):
+    """Refuse bad settings with a one-line message, before anything is built."""
+    if args.dist not in DISTRIBUTIONS:
+        sys.exit(f"error: unknown --dist {args.dist!r}; choose one of {', '.join(DISTRIBUTIONS)}")
+    if args.rpo_alpha < 0:
+        sys.exit(f"error: --rpo-alpha must be >= 0 (got {args.rpo_alpha}); 0 is PPO, the paper's default is 0.5")
+    for name in ("num_envs", "num_steps", "num_minibatches", "update_epochs", "total_timesteps"):
+        if getattr(args, name) < 1:
+            sys.exit(f"error: --{name.replace('_', '-')} must be >= 1 (got {getattr(args, name)})")
+    args.batch_size = args.num_envs * args.num_steps
+    if args.batch_size % args.num_minibatches:
+        sys.exit(
+            f"error: --num-minibatches {args.num_minibatches} does not divide the batch of "
+            f"{args.batch_size} (num_envs x num_steps); pick a divisor, e.g. 32 for 2048"
+        )
+    args.minibatch_size = args.batch_size // args.num_minibatches
+    args.num_iterations = args.total_timesteps // args.batch_size
+    if args.num_iterations == 0:
+        sys.exit(f"error: --total-timesteps {args.total_timesteps} is less than one rollout of {args.batch_size} "
+                 "steps (num_envs x num_steps); raise it or lower --num-steps")
+    return args
+
+
+def import_env_family(env_id):
+    """Gymnasium 1.x loads no plugins: import the package that registers `env_id`, if it needs one."""
+    if env_id.startswith("dm_control/"):
+        os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; some tasks abort without it
+        module, pip_name = "shimmy", "shimmy[dm-control]"
+    elif "Bullet" in env_id:
+        module, pip_name = "pybullet_envs_gymnasium", "pybullet-envs-gymnasium"
+    else:
+        return
+    try:
+        __import__(module)
+    except ImportError as e:
+        sys.exit(f"error: {env_id} needs {module} ({e}); fix: pip install {pip_name}")
+
+
+def make_env(env_id, idx, capture_video, run_name, gamma):
+    def thunk():
+        if capture_video and idx == 0:
+            env = gym.make(env_id, render_mode="rgb_array")
+            env = gym.wrappers.RecordVideo(env, f"videos/{run_name}")
+        else:
+            env = gym.make(env_id)
+        if not isinstance(env.action_space, gym.spaces.Box):
+            raise ValueError(
+                f"{env_id} has a {type(env.action_space).__name__} action space; "
+                "these scripts need a continuous (Box) one"
+            )
+        env = gym.wrappers.FlattenObservation(env)  # DeepMind Control observations are dicts
+        env = gym.wrappers.RecordEpisodeStatistics(env)  # before any reward change: raw returns
+        env = gym.wrappers.ClipAction(env)
+        env = gym.wrappers.NormalizeObservation(env)  # also casts observations to float32
+        env = gym.wrappers.TransformObservation(env, lambda obs: np.clip(obs, -10, 10), env.observation_space)
+        env = gym.wrappers.NormalizeReward(env, gamma=gamma)
+        env = gym.wrappers.TransformReward(env, lambda reward: np.clip(reward, -10, 10))
+        return env
+
+    return thunk
+
+
+def make_envs(args, run_name):
+    """The vector env, or a one-line exit naming what is wrong with the id."""
+    import_env_family(args.env_id)
+    try:
+        # SAME_STEP autoreset: every step returned is a real transition; the final observation of an
+        # episode is in infos["final_obs"] (the default NEXT_STEP mode inserts a reset step instead).
+        return gym.vector.SyncVectorEnv(
+            [make_env(args.env_id, i, args.capture_video, run_name, args.gamma) for i in range(args.num_envs)],
+            autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
+        )
+    except gym.error.DependencyNotInstalled as e:
+        sys.exit(f"error: {args.env_id}: {e}".replace("\n", " "))
+    except gym.error.Error as e:
+        sys.exit(f"error: unknown env id {args.env_id!r}: {e}; see the README's environment list".replace("\n", " "))
+    except ValueError as e:
+        sys.exit(f"error: {e}")
+
+
+def layer_init(layer, std=np.sqrt(2), bias_const=0.0):
+    torch.nn.init.orthogonal_(layer.weight, std)
+    torch.nn.init.constant_(layer.bias, bias_const)
+    return layer
+
+
+class Agent(nn.Module):
+    def __init__(self, obs_dim, action_dim, dist="normal", rpo_alpha=0.0):
+        super().__init__()
+        self.dist = DISTRIBUTIONS[dist]
+        self.rpo_alpha = rpo_alpha
+        self.critic = nn.Sequential(
+            layer_init(nn.Linear(obs_dim, 64)),
+            nn.Tanh(),
+            layer_init(nn.Linear(64, 64)),
+            nn.Tanh(),
+            layer_init(nn.Linear(64, 1), std=1.0),
+        )
+        self.actor_mean = nn.Sequential(
+            layer_init(nn.Linear(obs_dim, 64)),
+            nn.Tanh(),
+            layer_init(nn.Linear(64, 64)),
+            nn.Tanh(),
+            layer_init(nn.Linear(64, action_dim), std=0.01),
+        )
+        self.actor_logstd = nn.Parameter(torch.zeros(1, action_dim))
+
+    def get_value(self, x):
+        return self.critic(x)
+
+    def get_dist(self, x, perturb=False):
+        """The action distribution at x; with `perturb`, RPO's: location + z, z ~ U(-alpha, alpha)."""
+        loc = self.actor_mean(x)
+        if perturb and self.rpo_alpha > 0:  # a fresh z per sample and dimension, on the agent's device
+            loc = loc + torch.empty_like(loc).uniform_(-self.rpo_alpha, self.rpo_alpha)
+        # validate_args=False: no argument checks on the hot path
+        return self.dist(loc, self.actor_logstd.exp().expand_as(loc), validate_args=False)
+
+    def get_action(self, x, noise):
+        """Action of the unperturbed policy. Normal, Laplace and Gumbel are location-scale families,
+        so loc + scale * (a standard sample) is a sample: the rollout draws all its noise at once."""
+        return self.actor_mean(x) + self.actor_logstd.exp() * noise
+
+    def numpy_policy(self):
+        """`get_action` as a numpy function of the current weights, for the rollout: it is called once
+        per env step on one observation, where torch's per-call overhead costs more than the MLP."""
+        layers = [(m.weight.detach().cpu().numpy().T, m.bias.detach().cpu().numpy())
+                  for m in self.actor_mean if isinstance(m, nn.Linear)]
+        scale = self.actor_logstd.detach().exp().cpu().numpy()
+
+        def act(x, noise):
+            for w, b in layers[:-1]:
+                x = np.tanh(x @ w + b)
+            return x @ layers[-1][0] + layers[-1][1] + scale * noise
+
+        return act
+
+    def get_action_and_value(self, x, action=None):
+        """Without `action` (rollout): sample the unperturbed policy. With it (update): RPO perturbs."""
+        probs = self.get_dist(x, perturb=action is not None)
+        if action is None:
+            action = probs.sample()
+        return action, probs.log_prob(action).sum(1), probs.entropy().sum(1), self.critic(x)
+
+
+def flatten_parameters(module):
+    """Move every parameter and its gradient into one contiguous buffer and return it as a Parameter.
+
+    The module's parameters become views into it, so the forward pass is unchanged, backward
+    accumulates into the flat gradient, and gradient clipping and Adam (elementwise) touch one
+    tensor instead of one per layer: the same update up to float rounding, at a fraction of the
+    per-call overhead. Gradients must then be zeroed in place, never set to None.
+    """
+    params = list(module.parameters())
+    flat = nn.Parameter(torch.cat([p.detach().reshape(-1) for p in params]))
+    flat.grad = torch.zeros_like(flat)
+    offset = 0
+    for p in params:
+        p.data = flat.data[offset:offset + p.numel()].view_as(p)
+        p.grad = flat.grad[offset:offset + p.numel()].view_as(p)
+        offset += p.numel()
+    return flat
+
+
+def compute_gae(rewards, values, terminations, truncations, final_values, next_value, gamma, gae_lambda,
+                bootstrap_truncated=False):
+    """Generalized advantage estimation over a rollout of shape (num_steps, num_envs).
+
+    Step t's successor value is values[t + 1] (next_value after the last step), unless step t ended
+    its episode: then 0 after a termination, and after a truncation 0 too (the paper's implementation)
+    or, with `bootstrap_truncated`, final_values[t], the value of the episode's final observation.
+    Returns (advantages, returns).
+    """
+    dones = terminations | truncations
+    successor = np.concatenate([values[1:], next_value[None]])
+    bootstrap = truncations & ~terminations if bootstrap_truncated else np.zeros_like(dones)
+    successor = np.where(dones, np.where(bootstrap, final_values, 0.0), successor)
+    deltas = rewards + gamma * successor - values
+    decay = gamma * gae_lambda * (1.0 - dones)
+    advantages = np.zeros_like(rewards)
+    lastgaelam = np.zeros_like(rewards[0])
+    for t in reversed(range(rewards.shape[0])):
+        lastgaelam = advantages[t] = deltas[t] + decay[t] * lastgaelam
+    return advantages, advantages + values
+
+
+def annealed_alpha(rpo_alpha, iteration, num_iterations):
+    """RPO-anneal: alpha for the policy update of `iteration` (1-based): rpo_alpha at the first,
+    falling by the same step at each update, exactly 0 at the last (0 throughout for a single one)."""
+    if num_iterations == 1:
+        return 0.0
+    return rpo_alpha * (num_iterations - iteration) / (num_iterations - 1)
+
+
+def explained_variance(y_pred, y_true):
+    var_y = np.var(y_true)
+    return np.nan if var_y == 0 else 1 - np.var(y_true - y_pred) / var_y
+
+
+def make_writer(args, run_name):
+    """The TensorBoard writer, or a one-line exit when the run folder cannot be written."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError as e:
+        sys.exit(f"error: logging needs tensorboard ({e}); fix: pip install tensorboard")
+    try:
+        writer = SummaryWriter(f"runs/{run_name}", flush_secs=10)
+        writer.add_text(
+            "hyperparameters",
+            "|param|value|\n|-|-|\n%s" % ("\n".join([f"|{key}|{value}|" for key, value in vars(args).items()])),
+        )
+        writer.flush()
+    except OSError as e:
+        sys.exit(f"error: cannot write the run folder runs/{run_name} ({e}); run from a writable directory")
+    return writer
+
+
+def ppo_loss(agent, mb_obs, mb_actions, mb_logprobs, mb_advantages, mb_returns, mb_values, args):
+    """The PPO loss of one minibatch and its diagnostics (CleanRL's ppo_continuous_action)."""
+    _, newlogprob, entropy, newvalue = agent.get_action_and_value(mb_obs, mb_actions)
+    logratio = newlogprob - mb_logprobs
+    ratio = logratio.exp()
+    if args.norm_adv:
+        mb_advantages = (mb_advantages - mb_advantages.mean()) / (mb_advantages.std() + 1e-8)
+    # Policy loss
+    pg_loss1 = -mb_advantages * ratio
+    pg_loss2 = -mb_advantages * torch.clamp(ratio, 1 - args.clip_coef, 1 + args.clip_coef)
+    pg_loss = torch.max(pg_loss1, pg_loss2).mean()
+    # Value loss
+    newvalue = newvalue.view(-1)
+    if args.clip_vloss:
+        v_loss_unclipped = (newvalue - mb_returns) ** 2
+        v_clipped = mb_values + torch.clamp(newvalue - mb_values, -args.clip_coef, args.clip_coef)
+        v_loss_clipped = (v_clipped - mb_returns) ** 2
+        v_loss = 0.5 * torch.max(v_loss_unclipped, v_loss_clipped).mean()
+    else:
+        v_loss = 0.5 * ((newvalue - mb_returns) ** 2).mean()
+    entropy_loss = entropy.mean()
+    loss = pg_loss - args.ent_coef * entropy_loss + v_loss * args.vf_coef
+    return loss, torch.stack([v_loss, pg_loss, entropy_loss]).detach(), logratio.detach()
+
+
+def ratio_stats(logratio, clip_coef):
+    """old_approx_kl, approx_kl (http://joschu.net/blog/kl-approx.html) and clipfrac of log-ratios."""
+    ratio = logratio.exp()
+    return (-logratio).mean(), ((ratio - 1) - logratio).mean(), ((ratio - 1.0).abs() > clip_coef).float().mean()
+
+
+def train(args):
+    """One training run of `args` (checked by `check_args`); returns its run folder's name."""
+    run_name = f"{args.env_id.replace('/', '-')}__{args.exp_name}__{args.seed}__{int(time.time())}"
+
+    # TRY NOT TO MODIFY: seeding
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    torch.backends.cudnn.deterministic = args.torch_deterministic
+    # the networks are small: one intra-op thread is fastest and never fights another process
+    torch.set_num_threads(1)
+    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
+
+    envs = make_envs(args, run_name)
+    if args.track:  # before the writer, so that wandb mirrors its TensorBoard events
+        try:
+            import wandb
+        except ImportError as e:
+            sys.exit(f"error: --track needs wandb ({e}); fix: pip install wandb")
+        wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
+                   config=vars(args), name=run_name, monitor_gym=True, save_code=True)
+    writer = make_writer(args, run_name)
+
+    obs_dim = int(np.prod(envs.single_observation_space.shape))
+    action_dim = int(np.prod(envs.single_action_space.shape))
+    action_dtype = envs.single_action_space.dtype
+    agent = Agent(obs_dim, action_dim, args.dist, args.rpo_alpha).to(device)
+    flat_params = flatten_parameters(agent)
+    optimizer = torch.optim.Adam([flat_params], lr=args.learning_rate, eps=1e-5, fused=True)
+    loss_fn = torch.compile(ppo_loss) if args.compile else ppo_loss
+    noise_dist = agent.dist(torch.zeros(action_dim, device=device), torch.ones(action_dim, device=device),
+                            validate_args=False)
+
+    # Rollout storage, on the host: the env loop writes numpy, the update reads it as tensors without copies
+    obs = np.zeros((args.num_steps, args.num_envs, obs_dim), dtype=np.float32)
+    actions = np.zeros((args.num_steps, args.num_envs, action_dim), dtype=np.float32)
+    rewards = np.zeros((args.num_steps, args.num_envs), dtype=np.float32)
+    terminations = np.zeros((args.num_steps, args.num_envs), dtype=bool)
+    truncations = np.zeros((args.num_steps, args.num_envs), dtype=bool)
+    final_values = np.zeros((args.num_steps, args.num_envs), dtype=np.float32)
+
+    # TRY NOT TO MODIFY: start the game
+    global_step = 0
+    start_time = time.time()
+    next_obs, _ = envs.reset(seed=args.seed)
+    try:
+        for iteration in range(1, args.num_iterations + 1):
+            # Annealing the rate if instructed to do so.
+            frac = 1.0 - (iteration - 1.0) / args.num_iterations
+            lr_now = frac * args.learning_rate if args.anneal_lr else args.learning_rate
+            optimizer.param_groups[0]["lr"] = lr_now
+            agent.rpo_alpha = annealed_alpha(args.rpo_alpha, iteration, args.num_iterations)  # RPO-anneal
+
+            with torch.inference_mode():
+                noise = noise_dist.sample((args.num_steps, args.num_envs)).cpu().numpy()
+                policy = agent.numpy_policy()
+                for step in range(args.num_steps):
+                    global_step += args.num_envs
+                    obs[step] = next_obs
+                    actions[step] = policy(obs[step], noise[step])
+                    next_obs, reward, terminations[step], truncations[step], infos = envs.step(
+                        actions[step].astype(action_dtype, copy=False))
+                    rewards[step] = reward
+                    if "final_info" in infos:
+                        final = infos["final_info"]
+                        if "episode" in final:
+                            for i in np.flatnonzero(final["_episode"]):
+                                writer.add_scalar("charts/episodic_return", final["episode"]["r"][i], global_step)
+                                writer.add_scalar("charts/episodic_length", final["episode"]["l"][i], global_step)
+                        if args.bootstrap_truncated and truncations[step].any():
+                            ended = np.flatnonzero(truncations[step])
+                            final_obs = np.stack(infos["final_obs"][ended]).astype(np.float32)
+                            final_values[step, ended] = (
+                                agent.get_value(torch.from_numpy(final_obs).to(device)).view(-1).cpu().numpy())
+
+            # The policy did not change during the rollout: log-probabilities and values in one batch
+            b_obs = torch.from_numpy(obs.reshape(-1, obs_dim)).to(device)
+            b_actions = torch.from_numpy(actions.reshape(-1, action_dim)).to(device)
+            with torch.no_grad():
+                b_logprobs = agent.get_dist(b_obs).log_prob(b_actions).sum(1)
+                values = agent.get_value(b_obs).view(args.num_steps, args.num_envs).cpu().numpy()
+                next_value = agent.get_value(torch.from_numpy(next_obs).to(device)).view(-1).cpu().numpy()
+
+            advantages, returns = compute_gae(rewards, values, terminations, truncations, final_values, next_value,
+                                              args.gamma, args.gae_lambda, args.bootstrap_truncated)
+            final_values[:] = 0.0
+            b_advantages = torch.from_numpy(advantages.reshape(-1)).to(device)
+            b_returns = torch.from_numpy(returns.reshape(-1)).to(device)
+            b_values = torch.from_numpy(values.reshape(-1)).to(device)
+
+            # Optimizing the policy and value network
+            mb_losses, mb_logratios = [], []
+            for epoch in range(args.update_epochs):
+                # one gather per epoch; the minibatches are then contiguous slices
+                b_inds = torch.randperm(args.batch_size, device=device)
+                batch = [t[b_inds] for t in (b_obs, b_actions, b_logprobs, b_advantages, b_returns, b_values)]
+                for start in range(0, args.batch_size, args.minibatch_size):
+                    minibatch = [t[start:start + args.minibatch_size] for t in batch]
+                    loss, losses, logratio = loss_fn(agent, *minibatch, args)
+                    flat_params.grad.zero_()
+                    loss.backward()
+                    nn.utils.clip_grad_norm_(flat_params, args.max_grad_norm, foreach=False)
+                    optimizer.step()
+                    mb_losses.append(losses)
+                    mb_logratios.append(logratio)
+                # CleanRL's early stop: the last minibatch's approx_kl
+                if args.target_kl is not None and ratio_stats(logratio, args.clip_coef)[1] > args.target_kl:
+                    break
+
+            # the iteration's means over its minibatches, with one host sync
+            value_loss, policy_loss, entropy = torch.stack(mb_losses).mean(0).tolist()
+            # minibatches are equal in size: the mean of their means is the mean over all their samples
+            old_approx_kl, approx_kl, clipfrac = torch.stack(ratio_stats(torch.cat(mb_logratios), args.clip_coef)).tolist()
+            if not np.isfinite([value_loss, policy_loss, entropy]).all():
+                raise FloatingPointError(f"non-finite loss at iteration {iteration} (global step {global_step}): "
+                                         f"value {value_loss}, policy {policy_loss}, entropy {entropy}")
+            writer.add_scalar("charts/learning_rate", lr_now, global_step)
+            writer.add_scalar("charts/rpo_alpha", agent.rpo_alpha, global_step)
+            writer.add_scalar("losses/value_loss", value_loss, global_step)
+            writer.add_scalar("losses/policy_loss", policy_loss, global_step)
+            writer.add_scalar("losses/entropy", entropy, global_step)
+            writer.add_scalar("losses/old_approx_kl", old_approx_kl, global_step)
+            writer.add_scalar("losses/approx_kl", approx_kl, global_step)
+            writer.add_scalar("losses/clipfrac", clipfrac, global_step)
+            writer.add_scalar("losses/explained_variance", explained_variance(values, returns), global_step)
+            sps = int(global_step / (time.time() - start_time))
+            writer.add_scalar("charts/SPS", sps, global_step)
+            if iteration % 10 == 0 or iteration == args.num_iterations:
+                print(f"iteration {iteration}/{args.num_iterations} global_step={global_step} SPS={sps}", flush=True)
+    finally:  # what was logged stays on disk, whatever ended the run
+        envs.close()
+        writer.close()
+        if args.track:
+            wandb.finish()
+    return run_name
+
+
+if __name__ == "__main__":
+    try:
+        train(check_args(tyro.cli(Args)))
+    except FloatingPointError as e:
+        sys.exit(f"error: {e}")
