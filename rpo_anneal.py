@@ -213,7 +213,8 @@ class Agent(nn.Module):
         """The action distribution at x; with `perturb`, RPO's: location + z, z ~ U(-alpha, alpha)."""
         loc = self.actor_mean(x)
         if perturb and self.rpo_alpha > 0:  # a fresh z per sample and dimension, on the agent's device
-            loc = loc + torch.empty_like(loc).uniform_(-self.rpo_alpha, self.rpo_alpha)
+            # alpha scales a U(-1, 1) draw (rather than being its bound) so that torch.compile can keep it a variable
+            loc = loc + torch.empty_like(loc).uniform_(-1.0, 1.0) * self.rpo_alpha
         # validate_args=False: no argument checks on the hot path
         return self.dist(loc, self.actor_logstd.exp().expand_as(loc), validate_args=False)
 
@@ -376,6 +377,8 @@ def train(args):
     agent = Agent(obs_dim, action_dim, args.dist, args.rpo_alpha).to(device)
     flat_params = flatten_parameters(agent)
     optimizer = torch.optim.Adam([flat_params], lr=args.learning_rate, eps=1e-5, fused=True)
+    if args.compile:  # floats (clip_coef, an annealed rpo_alpha) as inputs, so a new value does not recompile
+        torch._dynamo.config.specialize_float = False
     loss_fn = torch.compile(ppo_loss) if args.compile else ppo_loss
     noise_dist = agent.dist(torch.zeros(action_dim, device=device), torch.ones(action_dim, device=device),
                             validate_args=False)

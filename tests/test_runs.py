@@ -3,7 +3,7 @@ a seed reproduces its run, and RPO at alpha 0 is PPO."""
 
 import pytest
 
-from conftest import SMALL, train
+from conftest import SMALL, read_scalars, run_dirs, run_script, train
 
 TAGS = ["charts/episodic_return", "charts/episodic_length", "charts/learning_rate", "charts/SPS",
         "charts/rpo_alpha", "losses/value_loss", "losses/policy_loss", "losses/entropy",
@@ -60,3 +60,14 @@ def test_bootstrap_truncated_changes_the_update(tmp_path):
     # Pendulum only truncates (at 200 steps): the first iteration ends no episode, so it is the same
     assert plain["losses/value_loss"][0] == boot["losses/value_loss"][0]
     assert plain["losses/value_loss"][-1] != boot["losses/value_loss"][-1]
+
+
+def test_compiled_run_does_not_recompile_as_alpha_anneals(tmp_path):
+    result = run_script("rpo_anneal.py", "--env-id", "Pendulum-v1", "--total-timesteps", "640", *SMALL, "--compile",
+                        cwd=tmp_path, env={"TORCH_LOGS": "recompiles"})
+    assert result.returncode == 0, result.stderr[-3000:]
+    # alpha takes five values: its first change makes it a variable of the graph (dynamo's automatic dynamic),
+    # its reaching 0 removes the perturbation; no other value compiles anew
+    assert result.stderr.count("Recompiling function ppo_loss") <= 2, result.stderr[-3000:]
+    (run_dir,) = run_dirs(tmp_path / "runs")
+    assert [v for _, v in read_scalars(run_dir)["charts/rpo_alpha"]] == pytest.approx([0.5, 0.375, 0.25, 0.125, 0])
