@@ -14,6 +14,7 @@ import os
 import random
 import sys
 import time
+import warnings
 from dataclasses import dataclass
 from typing import Optional
 
@@ -122,8 +123,57 @@ def check_args(args):
     return args
 
 
+class MinitaurEnv(gym.Env):
+    """pybullet's MinitaurBulletEnv (paper, figure 9) as a gymnasium.Env. It ships only in pybullet's
+    old-gym `pybullet_envs`, whose __init__ registers with old gym: its module is loaded alone, with
+    stand-ins for `gym` and `pkg_resources` in sys.modules only while it loads."""
+
+    def __init__(self, render_mode=None):
+        import importlib.util
+        import types
+
+        stand_ins = {"gym": types.ModuleType("gym"), "pkg_resources": types.ModuleType("pkg_resources")}
+        stand_ins["gym"].__dict__.update(__version__="0.21.0", Env=gym.Env, spaces=gym.spaces, utils=gym.utils)
+        stand_ins["pkg_resources"].parse_version = lambda v: tuple(int(part) for part in v.split("."))
+        root = importlib.util.find_spec("pybullet_envs").submodule_search_locations[0]  # does not run it
+        for package, path in (("pybullet_envs", root), ("pybullet_envs.bullet", os.path.join(root, "bullet"))):
+            stand_ins[package] = types.ModuleType(package)
+            stand_ins[package].__path__ = [path]  # a package without its __init__
+        before = dict(sys.modules)
+        sys.modules.update(stand_ins, **{"gym.utils": gym.utils})
+        try:
+            env_class = importlib.import_module("pybullet_envs.bullet.minitaur_gym_env").MinitaurBulletEnv
+        finally:  # leave sys.modules as it was
+            for name in [n for n in sys.modules if n not in before or n in stand_ins or n == "gym.utils"]:
+                del sys.modules[name]
+            sys.modules.update({n: m for n, m in before.items() if n in stand_ins})
+        with warnings.catch_warnings():  # its float64 bounds for float32 Boxes: gymnasium warns, harmlessly
+            warnings.simplefilter("ignore")
+            self._env, self.render_mode = env_class(), render_mode
+        # the original builds its Boxes from the stand-in's spaces: gymnasium's, float32
+        self.observation_space, self.action_space = self._env.observation_space, self._env.action_space
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        if seed is not None:  # the original's randomizer draws from the global random and numpy.random
+            random.seed(seed)
+            np.random.seed(seed)
+            self._env.seed(seed)
+        return np.asarray(self._env.reset(), dtype=np.float32), {}
+
+    def step(self, action):
+        obs, reward, done, info = self._env.step(action)  # the old 4-tuple: its done is a termination
+        return np.asarray(obs, dtype=np.float32), float(reward), bool(done), False, info
+
+    def render(self):
+        return self._env.render(mode="rgb_array")
+
+
 def import_env_family(env_id):
     """Gymnasium 1.x loads no plugins: import the package that registers `env_id`, if it needs one."""
+    if env_id == "MinitaurBulletEnv-v0":  # the original's episode limit, as truncation
+        gym.register(env_id, entry_point=MinitaurEnv, max_episode_steps=1000)
+        return
     if env_id.startswith("dm_control/"):
         os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; some tasks abort without it
         module, pip_name = "shimmy", "shimmy[dm-control]"
@@ -379,6 +429,7 @@ def train(args):
     optimizer = torch.optim.Adam([flat_params], lr=args.learning_rate, eps=1e-5, fused=True)
     if args.compile:  # floats (clip_coef, an annealed rpo_alpha) as inputs, so a new value does not recompile
         torch._dynamo.config.specialize_float = False
+        torch._inductor.config.fallback_random = True  # RPO's z from torch's own generator, as in eager
     loss_fn = torch.compile(ppo_loss) if args.compile else ppo_loss
     noise_dist = agent.dist(torch.zeros(action_dim, device=device), torch.ones(action_dim, device=device),
                             validate_args=False)

@@ -9,7 +9,7 @@ import pytest
 from conftest import ROOT, SCRIPTS
 
 # every top-level block the five scripts share; `train` is compared below, Args in test_defaults
-SHARED = ["DISTRIBUTIONS", "check_args", "import_env_family", "make_env", "make_envs", "layer_init", "Agent",
+SHARED = ["DISTRIBUTIONS", "check_args", "MinitaurEnv", "import_env_family", "make_env", "make_envs", "layer_init", "Agent",
           "flatten_parameters", "compute_gae", "explained_variance", "make_writer", "ppo_loss", "ratio_stats"]
 
 
