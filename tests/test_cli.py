@@ -40,6 +40,7 @@ def test_bad_input(script, flags, expected, tmp_path):
     ("shimmy", ["--env-id", "dm_control/walker-walk-v0"], "pip install shimmy[dm-control]"),
     ("pybullet_envs_gymnasium", ["--env-id", "AntBulletEnv-v0"], "pip install pybullet-envs-gymnasium"),
     ("wandb", ["--env-id", "Pendulum-v1", "--track"], "pip install wandb"),
+    ("moviepy", ["--env-id", "Pendulum-v1", "--capture-video"], 'pip install "gymnasium[other]"'),
 ])
 def test_missing_package_names_its_install(module, flags, fix, tmp_path):
     blocker = tmp_path / "blocked"
