@@ -40,6 +40,11 @@ def train(script, tmp_path, *flags):
     return read_scalars(run_dir)
 
 
+def metrics(scalars, tags=None):
+    """Everything logged but the wall-clock figure (or only the tags in `tags`)."""
+    return {t: v for t, v in scalars.items() if t != "charts/SPS" and (tags is None or t in tags)}
+
+
 @pytest.fixture(params=SCRIPTS)
 def script(request):
     return request.param

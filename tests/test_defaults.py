@@ -38,11 +38,10 @@ def test_runtime_fields_are_computed():
 
 
 def test_every_field_is_documented(script):
-    source = (load_script(script).__file__)
-    text = open(source).read()
+    lines = open(load_script(script).__file__).read().splitlines()
     for field in dataclasses.fields(load_script(script).Args):
-        line = next(i for i, l in enumerate(text.splitlines()) if l.strip().startswith(f"{field.name}:"))
-        assert text.splitlines()[line + 1].strip().startswith('"""'), (script, field.name)
+        line = next(i for i, text in enumerate(lines) if text.strip().startswith(f"{field.name}:"))
+        assert lines[line + 1].strip().startswith('"""'), (script, field.name)
 
 
 def test_scripts_share_their_fields():

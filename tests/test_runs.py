@@ -3,7 +3,7 @@ a seed reproduces its run, and RPO at alpha 0 is PPO."""
 
 import pytest
 
-from conftest import SMALL, read_scalars, run_dirs, run_script, train
+from conftest import SMALL, metrics, read_scalars, run_dirs, run_script, train
 
 TAGS = ["charts/episodic_return", "charts/episodic_length", "charts/learning_rate", "charts/SPS",
         "charts/rpo_alpha", "losses/value_loss", "losses/policy_loss", "losses/entropy",
@@ -21,11 +21,6 @@ def test_short_run_writes_every_tag(script, env_id, tmp_path):
     iterations = FAMILIES[env_id] // 128
     assert [step for step, _ in scalars["losses/value_loss"]] == [128 * (i + 1) for i in range(iterations)]
     assert all(v == v for _, v in scalars["losses/policy_loss"])  # finite, not NaN
-
-
-def metrics(scalars):
-    """Everything logged but the wall-clock figure."""
-    return {tag: values for tag, values in scalars.items() if tag != "charts/SPS"}
 
 
 def test_same_seed_same_run(script, tmp_path):

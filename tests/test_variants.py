@@ -5,14 +5,9 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import SMALL, load_script, run_dirs, read_scalars, run_script, train
+from conftest import SMALL, load_script, metrics, read_scalars, run_dirs, run_script, train
 
 PENDULUM = ["--env-id", "Pendulum-v1", "--total-timesteps", "512", *SMALL]
-
-
-def metrics(scalars, tags=None):
-    """Everything logged but the wall-clock figure (or only `tags`)."""
-    return {t: v for t, v in scalars.items() if t != "charts/SPS" and (tags is None or t in tags)}
 
 
 @pytest.fixture(scope="module")
