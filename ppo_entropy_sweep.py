@@ -51,6 +51,8 @@ class Args:
     """whether to capture videos of the agent (env 0) into the `videos/` folder"""
     compile: bool = False
     """if toggled, the minibatch loss is compiled with `torch.compile` (startup cost, faster update)"""
+    runs_dir: str = "runs"
+    """the folder in which the run's folder `<env>__<exp_name>__<seed>__<unix time>` is made"""
 
     # Algorithm specific arguments (paper, Table 2)
     env_id: str = "HalfCheetah-v4"
@@ -353,14 +355,15 @@ def make_writer(args, run_name):
     except ImportError as e:
         sys.exit(f"error: logging needs tensorboard ({e}); fix: pip install tensorboard")
     try:
-        writer = SummaryWriter(f"runs/{run_name}", flush_secs=10)
+        writer = SummaryWriter(os.path.join(args.runs_dir, run_name), flush_secs=10)
         writer.add_text(
             "hyperparameters",
             "|param|value|\n|-|-|\n%s" % ("\n".join([f"|{key}|{value}|" for key, value in vars(args).items()])),
         )
         writer.flush()
     except OSError as e:
-        sys.exit(f"error: cannot write the run folder runs/{run_name} ({e}); run from a writable directory")
+        sys.exit(f"error: cannot write the run folder {os.path.join(args.runs_dir, run_name)} ({e}); "
+                 "run from a writable directory or pick one with --runs-dir")
     return writer
 
 
