@@ -274,7 +274,7 @@ def run_ray(todo, out, address, workers, progress, stopping):
     try:
         import ray
     except ImportError as e:
-        sys.exit(f"error: --backend ray needs ray ({e}); fix: pip install 'ray[default]' (or the benchmarks extra)")
+        sys.exit(f"error: --backend ray needs ray ({e}); fix: pip install ray (or the benchmarks extra)")
     address = address or os.environ.get("RAY_ADDRESS")
     if address:
         ray.init(address=address, log_to_driver=False)

@@ -1,0 +1,127 @@
+"""benchmarks/sweep.py: the cross product, presets, dry run; real tiny jobs on the local and Ray backends."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from conftest import ROOT, run_dirs
+from benchmarks import sweep
+
+SWEEP = str(ROOT / "benchmarks" / "sweep.py")
+TINY = ["--", "--num-steps", "256", "--num-minibatches", "2", "--update-epochs", "1"]
+
+
+def run_sweep(*flags, cwd, timeout=600):
+    return subprocess.run([sys.executable, SWEEP, *flags], cwd=cwd, capture_output=True, text=True, timeout=timeout)
+
+
+def dry_run(*flags):
+    result = run_sweep("--dry-run", *flags, cwd=ROOT)
+    assert result.returncode == 0, result.stderr
+    return [line.split() for line in result.stdout.splitlines()]
+
+
+def flag(cmd, name):
+    return cmd[cmd.index(name) + 1]
+
+
+def test_cross_product_and_default_seeds():
+    args = sweep.parse_args(["--scripts", "rpo_continuous.py", "ppo_continuous.py", "--env-ids", "A-v0", "B-v1"])
+    assert args.seeds == 10 == sweep.PAPER_SEEDS
+    cmds = dry_run("--scripts", "rpo_continuous.py", "ppo_continuous.py", "--env-ids", "Pendulum-v1",
+                   "dm_control/walker-walk-v0", "--total-timesteps", "8000000", "--", "--dist", "laplace")
+    assert len(cmds) == 2 * 2 * 10
+    combos = {(c[1].rsplit("/", 1)[1], flag(c, "--env-id"), int(flag(c, "--seed"))) for c in cmds}
+    assert combos == {(s, e, seed) for s in ("rpo_continuous.py", "ppo_continuous.py")
+                      for e in ("Pendulum-v1", "dm_control/walker-walk-v0") for seed in range(1, 11)}
+    for c in cmds:  # the extra flags reach every job, after the sweep's own
+        assert c[-2:] == ["--dist", "laplace"] and flag(c, "--total-timesteps") == "8000000"
+        assert flag(c, "--exp-name") == c[1].rsplit("/", 1)[1][:-3]
+
+
+def test_presets():
+    table3 = dry_run("--preset", "table3")
+    assert len(table3) == 11 * 4 * 10
+    assert {flag(c, "--exp-name") for c in table3} == {"ppo", "rad", "drac", "rpo"}
+    assert "dm_control/pendulum-swingup-v0" in {flag(c, "--env-id") for c in table3}
+    for name, (_, methods, _) in sweep.PRESETS.items():
+        cmds = dry_run("--preset", name, "--seeds", "1")
+        assert {flag(c, "--exp-name") for c in cmds} == {sweep.METHODS[m].exp_name for m in methods}, name
+        assert all((ROOT / c[1].rsplit("/", 1)[1]).exists() for c in cmds)
+    alpha = dry_run("--preset", "alpha", "--seeds", "1")
+    assert {flag(c, "--rpo-alpha") for c in alpha if "--rpo-alpha" in c} >= {"0.001", "0.5", "1000"}
+    dists = dry_run("--preset", "dists", "--seeds", "1", "--env-ids", "Hopper-v4")
+    assert sorted((flag(c, "--exp-name"), flag(c, "--dist")) for c in dists) == sorted(
+        (f"{b}_{d}", d) for b in ("ppo", "rpo") for d in ("normal", "laplace", "gumbel"))
+    entropy = dry_run("--preset", "entropy", "--seeds", "1", "--env-ids", "dm_control/walker-stand-v0")
+    assert sorted(flag(c, "--ent-coefs") for c in entropy if "--ent-coefs" in c) == sorted(
+        ["0", "0.01", "0.05", "0.5", "1", "10"])
+    assert len(dry_run("--preset", "dmc", "--seeds", "1")) == 2 * 51
+
+
+def test_preset_names_a_missing_script(monkeypatch):
+    monkeypatch.setattr(sweep, "SCRIPTS", ["ppo_continuous.py", "rpo_continuous.py"])
+    with pytest.raises(SystemExit, match="needs rad_drac_ppo.py"):
+        sweep.select(sweep.parse_args(["--preset", "table3"]))
+
+
+def test_dry_run_runs_nothing(tmp_path):
+    result = run_sweep("--methods", "ppo", "--env-ids", "Pendulum-v1", "--seeds", "2", "--out", str(tmp_path / "o"),
+                       "--dry-run", cwd=tmp_path)
+    assert result.returncode == 0 and len(result.stdout.splitlines()) == 2
+    assert list(tmp_path.iterdir()) == []
+
+
+def markers(out):
+    return {p.stem: json.loads(p.read_text()) for p in (out / "_jobs").glob("*.json")}
+
+
+@pytest.mark.parametrize("backend", ["local", "ray"])
+def test_real_jobs_failure_and_rerun(tmp_path, backend):
+    if backend == "ray":
+        pytest.importorskip("ray")
+    out = tmp_path / "runs"
+    flags = ["--methods", "ppo", "rpo", "--env-ids", "Pendulum-v1", "NoSuchEnv-v0", "--seeds", "1",
+             "--total-timesteps", "512", "--out", str(out), "--workers", "2", "--backend", backend, *TINY]
+    result = run_sweep(*flags, cwd=tmp_path)
+    assert result.returncode == 1, result.stdout + result.stderr
+    status = markers(out)
+    assert {k: v["status"] for k, v in status.items() if k.startswith("Pendulum")} == {
+        "Pendulum-v1__ppo__1": 0, "Pendulum-v1__rpo__1": 0}
+    assert all(status[f"NoSuchEnv-v0__{m}__1"]["status"] != 0 for m in ("ppo", "rpo"))
+    for m in ("ppo", "rpo"):  # listed at the end, with the log that says why
+        log = out / "_jobs" / f"NoSuchEnv-v0__{m}__1.log"
+        assert f"FAILED NoSuchEnv-v0__{m}__1: status 1, log {log}" in result.stdout
+        assert "unknown env id 'NoSuchEnv-v0'" in log.read_text()
+    assert sorted(d.name.rsplit("__", 1)[0] for d in run_dirs(out)) == ["Pendulum-v1__ppo__1", "Pendulum-v1__rpo__1"]
+
+    again = run_sweep(*flags, cwd=tmp_path)
+    assert again.returncode == 1
+    assert "4 jobs, 2 already finished, 2 to run" in again.stdout
+    assert len(run_dirs(out)) == 2  # the finished jobs did not run again
+    assert markers(out)["Pendulum-v1__ppo__1"] == status["Pendulum-v1__ppo__1"]
+
+
+def test_interrupt_stops_running_jobs_and_keeps_finished_ones(tmp_path):
+    out = tmp_path / "runs"
+    quick = ["--methods", "ppo", "--env-ids", "Pendulum-v1", "--seeds", "1", "--total-timesteps", "512",
+             "--out", str(out), *TINY]
+    assert run_sweep(*quick, cwd=tmp_path).returncode == 0
+    long = ["--methods", "ppo", "rpo", "--env-ids", "Pendulum-v1", "--seeds", "1", "--total-timesteps", "10000000",
+            "--out", str(out), "--workers", "1", *TINY]
+    proc = subprocess.Popen([sys.executable, SWEEP, *long], cwd=tmp_path, stdout=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while not list(out.glob("Pendulum-v1__rpo__1__*")) and time.time() < deadline:
+        time.sleep(0.5)
+    time.sleep(3)
+    proc.send_signal(signal.SIGINT)
+    stdout, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stdout
+    status = markers(out)
+    assert status["Pendulum-v1__ppo__1"]["status"] == 0  # finished before: untouched
+    assert status["Pendulum-v1__rpo__1"]["status"] != 0  # stopped
+    assert "rerun the same command" in stdout
