@@ -12,12 +12,17 @@ minibatch's. `losses/entropy` is the policy's entropy summed over action dimensi
 Laplace and Gumbel it depends only on the learned scale.
 """
 
+import dataclasses
+import glob
 import os
 import dataclasses
 import random
+import signal
 import sys
+import threading
 import time
 import warnings
+from collections import deque
 from dataclasses import dataclass
 from typing import Optional
 
@@ -29,6 +34,10 @@ import tyro
 from torch.distributions import Gumbel, Laplace, Normal
 
 DISTRIBUTIONS = {"normal": Normal, "laplace": Laplace, "gumbel": Gumbel}
+EXIT_INTERRUPTED = 75  # the exit status of a run stopped by SIGTERM/SIGINT after its checkpoint (EX_TEMPFAIL)
+# the flags --resume lets change: they do not change the experiment
+RESUMABLE_CHANGES = {"cuda", "track", "wandb_project_name", "wandb_entity", "capture_video", "compile", "runs_dir",
+                     "checkpoint_every", "resume", "save_model", "eval_episodes", "eval_model"}
 
 
 @dataclass
@@ -48,11 +57,21 @@ class Args:
     wandb_entity: Optional[str] = None
     """the entity (team) of the wandb project"""
     capture_video: bool = False
-    """whether to capture videos of the agent (env 0) into the `videos/` folder"""
+    """whether to capture videos of the agent (env 0) into the run folder's `videos/`"""
     compile: bool = False
     """if toggled, the minibatch loss is compiled with `torch.compile` (startup cost, faster update)"""
     runs_dir: str = "runs"
     """the folder in which the run's folder `<env>__<exp_name>__<seed>__<unix time>` is made"""
+    checkpoint_every: int = 10
+    """write the run folder's `checkpoint.pt` every this many iterations (0: only at the start, the end and on SIGTERM/SIGINT)"""
+    resume: Optional[str] = None
+    """continue the run of this checkpoint (or run folder), in its folder; flags that change the experiment are refused"""
+    save_model: bool = False
+    """save the trained agent, its observation-normalization statistics and args in the run folder's `model.pt`"""
+    eval_episodes: Optional[int] = None
+    """episodes to evaluate at the end with the mean action and frozen normalization (default 10 with --save-model, else 0)"""
+    eval_model: Optional[str] = None
+    """evaluate this saved `model.pt` for --eval-episodes (default 10) and exit; its args are the defaults"""
 
     # Algorithm specific arguments (paper, Table 2)
     env_id: str = "HalfCheetah-v4"
@@ -130,6 +149,24 @@ def check_args(args):
     return args
 
 
+def parse_args():
+    """The command line's Args, checked. With --resume or --eval-model, the file's Args are the defaults, so
+    only the flags given change them; --resume refuses a change to the experiment (RESUMABLE_CHANGES aside)."""
+    args = tyro.cli(Args)
+    if args.resume or args.eval_model:
+        saved = load_file(checkpoint_file(args.resume) if args.resume else args.eval_model)["args"]
+        names = {f.name for f in dataclasses.fields(Args)}
+        defaults = Args(**{**{k: v for k, v in saved.items() if k in names},
+                           "resume": args.resume, "eval_model": args.eval_model})
+        args = tyro.cli(Args, default=defaults)
+        changed = [n for n in sorted(names - RESUMABLE_CHANGES) if args.resume and getattr(args, n) != getattr(defaults, n)]
+        if changed:
+            sys.exit(f"error: --resume cannot change {', '.join('--' + n.replace('_', '-') for n in changed)} "
+                     f"(the run has {', '.join(f'{n}={getattr(defaults, n)!r}' for n in changed)}); "
+                     "drop the flag, or start a new run")
+    return check_args(args)
+
+
 class MinitaurEnv(gym.Env):
     """pybullet's MinitaurBulletEnv (paper, figure 9) as a gymnasium.Env. It ships only in pybullet's
     old-gym `pybullet_envs`, whose __init__ registers with old gym: its module is loaded alone, with
@@ -194,11 +231,12 @@ def import_env_family(env_id):
         sys.exit(f"error: {env_id} needs {module} ({e}); fix: pip install {pip_name}")
 
 
-def make_env(env_id, idx, capture_video, run_name, gamma):
+def make_env(env_id, idx, capture_video, video_dir, gamma):
     def thunk():
         if capture_video and idx == 0:
+            os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering for MuJoCo and DeepMind Control
             env = gym.make(env_id, render_mode="rgb_array")
-            env = gym.wrappers.RecordVideo(env, f"videos/{run_name}")
+            env = gym.wrappers.RecordVideo(env, video_dir)
         else:
             env = gym.make(env_id)
         if not isinstance(env.action_space, gym.spaces.Box):
@@ -218,14 +256,14 @@ def make_env(env_id, idx, capture_video, run_name, gamma):
     return thunk
 
 
-def make_envs(args, run_name):
+def make_envs(args, video_dir):
     """The vector env, or a one-line exit naming what is wrong with the id."""
     import_env_family(args.env_id)
     try:
         # SAME_STEP autoreset: every step returned is a real transition; the final observation of an
         # episode is in infos["final_obs"] (the default NEXT_STEP mode inserts a reset step instead).
         return gym.vector.SyncVectorEnv(
-            [make_env(args.env_id, i, args.capture_video, run_name, args.gamma) for i in range(args.num_envs)],
+            [make_env(args.env_id, i, args.capture_video, video_dir, args.gamma) for i in range(args.num_envs)],
             autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
         )
     except gym.error.DependencyNotInstalled as e:
@@ -348,22 +386,24 @@ def explained_variance(y_pred, y_true):
     return np.nan if var_y == 0 else 1 - np.var(y_true - y_pred) / var_y
 
 
-def make_writer(args, run_name):
-    """The TensorBoard writer, or a one-line exit when the run folder cannot be written."""
+def make_writer(args, run_dir, purge_step=None):
+    """The TensorBoard writer, or a one-line exit when the run folder cannot be written. On a resume,
+    `purge_step` hides the points a stopped run logged after its checkpoint (TensorBoard's purge)."""
     try:
         from torch.utils.tensorboard import SummaryWriter
     except ImportError as e:
         sys.exit(f"error: logging needs tensorboard ({e}); fix: pip install tensorboard")
     try:
-        writer = SummaryWriter(os.path.join(args.runs_dir, run_name), flush_secs=10)
-        writer.add_text(
-            "hyperparameters",
-            "|param|value|\n|-|-|\n%s" % ("\n".join([f"|{key}|{value}|" for key, value in vars(args).items()])),
-        )
+        writer = SummaryWriter(run_dir, flush_secs=10, purge_step=purge_step)
+        if purge_step is None:
+            writer.add_text(
+                "hyperparameters",
+                "|param|value|\n|-|-|\n%s" % ("\n".join([f"|{key}|{value}|" for key, value in vars(args).items()])),
+            )
         writer.flush()
     except OSError as e:
-        sys.exit(f"error: cannot write the run folder {os.path.join(args.runs_dir, run_name)} ({e}); "
-                 "run from a writable directory or pick one with --runs-dir")
+        sys.exit(f"error: cannot write the run folder {run_dir} ({e}); run from a writable directory or pick one "
+                 "with --runs-dir")
     return writer
 
 
@@ -398,9 +438,150 @@ def ratio_stats(logratio, clip_coef):
     return (-logratio).mean(), ((ratio - 1) - logratio).mean(), ((ratio - 1.0).abs() > clip_coef).float().mean()
 
 
+def checkpoint_file(path):
+    """A checkpoint's file: `path` itself, or a run folder's `checkpoint.pt`."""
+    return os.path.join(path, "checkpoint.pt") if os.path.isdir(path) else path
+
+
+def load_file(path):
+    """A checkpoint or saved model (a pickle: load only files you trust), or a one-line exit."""
+    try:
+        return torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as e:
+        sys.exit(f"error: cannot read {path} ({type(e).__name__}: {e}); give a checkpoint.pt, model.pt or run folder")
+
+
+def save_atomically(obj, path):
+    """torch.save into a temporary file, then rename it: a crash while writing leaves the previous file intact."""
+    tmp = f"{path}.tmp"
+    try:
+        with open(tmp, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if os.path.isfile(tmp):
+            os.remove(tmp)
+
+
+def normalizers(envs):
+    """The (NormalizeObservation, NormalizeReward) wrappers of each environment in `envs` (a list)."""
+    found = []
+    for env in envs:
+        chain = []
+        while isinstance(env, gym.Wrapper):
+            chain.append(env)
+            env = env.env
+        found.append(tuple(next(w for w in chain if isinstance(w, kind))
+                           for kind in (gym.wrappers.NormalizeObservation, gym.wrappers.NormalizeReward)))
+    return found
+
+
+def snapshot(envs, generators):
+    """Copies of what changes outside the agent and optimizer during a rollout: the normalization statistics
+    and every random-number generator's state (`generators`: the script's own ones, by name). Environments'
+    own generators are not kept: a resumed run starts new episodes, reset with a seed of (seed, iteration)."""
+    stats = [((o.obs_rms.mean.copy(), o.obs_rms.var.copy(), o.obs_rms.count),
+              (r.return_rms.mean.copy(), r.return_rms.var.copy(), r.return_rms.count, r.discounted_reward.copy()))
+             for o, r in normalizers(envs.envs)]
+    rng = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state(),
+           "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None}
+    for name, generator in generators.items():
+        rng[name] = generator.get_state() if isinstance(generator, torch.Generator) else dict(generator.bit_generator.state)
+    return {"normalization": stats, "rng": rng}
+
+
+def restore(state, envs, generators):
+    """Put back what `snapshot` took."""
+    for (o, r), (obs_stats, reward_stats) in zip(normalizers(envs.envs), state["normalization"]):
+        o.obs_rms.mean, o.obs_rms.var, o.obs_rms.count = obs_stats
+        r.return_rms.mean, r.return_rms.var, r.return_rms.count, r.discounted_reward = reward_stats
+    rng = state["rng"]
+    random.setstate(rng["python"])
+    np.random.set_state(rng["numpy"])
+    torch.set_rng_state(rng["torch"])
+    if rng["cuda"] is not None and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(rng["cuda"])
+    for name, generator in generators.items():
+        if isinstance(generator, torch.Generator):
+            generator.set_state(rng[name])
+        else:
+            generator.bit_generator.state = rng[name]
+
+
+def evaluate(agent, obs_stats, args, episodes, seed, device):
+    """Raw returns of `episodes` episodes of the mean action, on a new env of the same chain whose observation
+    normalization is frozen at `obs_stats` (mean, var, count), reset with `seed` once."""
+    env = make_env(args.env_id, 0, False, None, args.gamma)()
+    obs_norm = normalizers([env])[0][0]
+    obs_norm.update_running_mean = False
+    obs_norm.obs_rms.mean, obs_norm.obs_rms.var, obs_norm.obs_rms.count = obs_stats
+    returns = []
+    obs, _ = env.reset(seed=seed)
+    while len(returns) < episodes:
+        with torch.inference_mode():
+            action = agent.get_dist(torch.as_tensor(obs[None], device=device)).mean[0].cpu().numpy()
+        obs, _, terminated, truncated, info = env.step(action.astype(env.action_space.dtype, copy=False))
+        if terminated or truncated:
+            returns.append(float(info["episode"]["r"]))
+            obs, _ = env.reset()
+    env.close()
+    return returns
+
+
+def evaluate_saved(args):
+    """--eval-model: evaluate a saved model.pt for --eval-episodes (default 10) and print the returns."""
+    saved = load_file(args.eval_model)
+    import_env_family(args.env_id)
+    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
+    agent = Agent(saved["obs_dim"], saved["action_dim"], args.dist, args.rpo_alpha).to(device)
+    agent.load_state_dict(saved["agent"])
+    try:
+        returns = evaluate(agent, saved["obs_rms"], args, args.eval_episodes or 10, args.seed, device)
+    except (gym.error.Error, RuntimeError, ValueError) as e:
+        sys.exit(f"error: cannot evaluate {args.eval_model} on {args.env_id} ({e}); is it the env it was trained on?")
+    print(f"eval {args.eval_model} on {args.env_id}, seed {args.seed}: mean return {np.mean(returns):.3f} "
+          f"over {len(returns)} episodes: {' '.join(f'{r:.3f}' for r in returns)}", flush=True)
+    return returns
+
+
+def progress_bar(args, global_step):
+    """tqdm's bar when stderr is a terminal and tqdm is installed; None otherwise (then report_progress prints lines)."""
+    if not sys.stderr.isatty():
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return None
+    return tqdm(total=args.num_iterations * args.batch_size, initial=global_step, unit="step", unit_scale=True,
+                dynamic_ncols=True)
+
+
+def report_progress(bar, args, iteration, global_step, sps, recent_returns, start_time, start_iteration):
+    """The bar's step, steps/s and recent return; without a bar, a status line every 10 iterations and at the end."""
+    recent = f"{np.mean(recent_returns):.1f}" if recent_returns else "-"
+    if bar is not None:
+        bar.update(global_step - bar.n)
+        bar.set_postfix_str(f"SPS={sps} return={recent}", refresh=False)
+    elif iteration % 10 == 0 or iteration == args.num_iterations:
+        left = (time.time() - start_time) / (iteration - start_iteration + 1) * (args.num_iterations - iteration)
+        print(f"iteration {iteration}/{args.num_iterations} global_step={global_step} SPS={sps} "
+              f"return(last 10)={recent} left={left / 60:.1f} min", flush=True)
+
+
 def train(args):
-    """One training run of `args` (checked by `check_args`); returns its run folder's name."""
-    run_name = f"{args.env_id.replace('/', '-')}__{args.exp_name}__{args.seed}__{int(time.time())}"
+    """One training run of `args` (checked by `check_args`), or the rest of the run of `args.resume`;
+    returns its run folder's name."""
+    checkpoint = load_file(checkpoint_file(args.resume)) if args.resume else None
+    if checkpoint is not None:  # the same folder, the same step axis
+        run_dir = os.path.dirname(os.path.abspath(checkpoint_file(args.resume)))
+        if checkpoint["iteration"] >= args.num_iterations:
+            print(f"run {run_dir} is finished (global step {checkpoint['global_step']}): nothing to resume", flush=True)
+            return os.path.basename(run_dir)
+    else:
+        run_dir = os.path.join(args.runs_dir, f"{args.env_id.replace('/', '-')}__{args.exp_name}__{args.seed}__{int(time.time())}")
+    run_name = os.path.basename(run_dir)
 
     # TRY NOT TO MODIFY: seeding
     random.seed(args.seed)
@@ -411,15 +592,16 @@ def train(args):
     torch.set_num_threads(1)
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
 
-    envs = make_envs(args, run_name)
+    video_dir = os.path.join(run_dir, "videos", f"from_step_{checkpoint['global_step']}" if checkpoint else "")
+    envs = make_envs(args, video_dir)
     if args.track:  # before the writer, so that wandb mirrors its TensorBoard events
         try:
             import wandb
         except ImportError as e:
             sys.exit(f"error: --track needs wandb ({e}); fix: pip install wandb")
         wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
-                   config=vars(args), name=run_name, monitor_gym=True, save_code=True)
-    writer = make_writer(args, run_name)
+                   config=vars(args), name=run_name, save_code=True)
+    writer = make_writer(args, run_dir, checkpoint["global_step"] + 1 if checkpoint else None)
 
     obs_dim = int(np.prod(envs.single_observation_space.shape))
     action_dim = int(np.prod(envs.single_action_space.shape))
@@ -433,6 +615,7 @@ def train(args):
     loss_fn = torch.compile(ppo_loss) if args.compile else ppo_loss
     noise_dist = agent.dist(torch.zeros(action_dim, device=device), torch.ones(action_dim, device=device),
                             validate_args=False)
+    generators = {}  # random-number generators of the script's own, for the checkpoints
 
     # Rollout storage, on the host: the env loop writes numpy, the update reads it as tensors without copies
     obs = np.zeros((args.num_steps, args.num_envs, obs_dim), dtype=np.float32)
@@ -442,12 +625,45 @@ def train(args):
     truncations = np.zeros((args.num_steps, args.num_envs), dtype=bool)
     final_values = np.zeros((args.num_steps, args.num_envs), dtype=np.float32)
 
+    # Checkpoints: the state between two iterations, `snapshot` taken when the agent last changed
+    checkpoint_path = os.path.join(run_dir, "checkpoint.pt")
+
+    def write_checkpoint(iteration, global_step, state, at_start=False):
+        try:
+            save_atomically({"args": vars(args), "iteration": iteration, "global_step": global_step,
+                             "learning_rate": optimizer.param_groups[0]["lr"], "rpo_alpha": agent.rpo_alpha,
+                             "agent": agent.state_dict(), "optimizer": optimizer.state_dict(), **state}, checkpoint_path)
+            return iteration
+        except Exception as e:
+            if at_start:  # a full disk, say: before any training
+                sys.exit(f"error: cannot write the checkpoint {checkpoint_path} ({e}); free space or pick --runs-dir")
+            print(f"warning: checkpoint of iteration {iteration} not written ({type(e).__name__}: {e}); training "
+                  f"goes on, the last one written is of iteration {last_checkpoint}", file=sys.stderr, flush=True)
+            return last_checkpoint
+
+    stop = []  # SIGTERM / SIGINT: finish the step, write the checkpoint, exit with EXIT_INTERRUPTED
+    handlers = {}
+    if threading.current_thread() is threading.main_thread():
+        handlers = {s: signal.signal(s, lambda signum, frame: stop.append(signum)) for s in (signal.SIGTERM, signal.SIGINT)}
+
     # TRY NOT TO MODIFY: start the game
-    global_step = 0
-    start_time = time.time()
+    global_step, start_iteration = 0, 1
     next_obs, _ = envs.reset(seed=args.seed)
+    if checkpoint is not None:
+        agent.load_state_dict(checkpoint["agent"])
+        optimizer.load_state_dict(checkpoint["optimizer"])
+        global_step, start_iteration = checkpoint["global_step"], checkpoint["iteration"] + 1
+        # new episodes: simulators' states are not in the checkpoint
+        next_obs, _ = envs.reset(seed=int(np.random.SeedSequence([args.seed, start_iteration]).generate_state(1)[0]))
+        restore(checkpoint, envs, generators)
+    state = snapshot(envs, generators)
+    last_checkpoint = checkpoint["iteration"] if checkpoint else write_checkpoint(0, 0, state, at_start=True)
+    start_time, start_step = time.time(), global_step
+    recent_returns = deque(maxlen=10)
+    progress = progress_bar(args, global_step)
     try:
-        for iteration in range(1, args.num_iterations + 1):
+        for iteration in range(start_iteration, args.num_iterations + 1):
+            iteration_start_step = global_step
             # Annealing the rate if instructed to do so.
             frac = 1.0 - (iteration - 1.0) / args.num_iterations
             lr_now = frac * args.learning_rate if args.anneal_lr else args.learning_rate
@@ -469,11 +685,17 @@ def train(args):
                             for i in np.flatnonzero(final["_episode"]):
                                 writer.add_scalar("charts/episodic_return", final["episode"]["r"][i], global_step)
                                 writer.add_scalar("charts/episodic_length", final["episode"]["l"][i], global_step)
+                                recent_returns.append(final["episode"]["r"][i])
                         if args.bootstrap_truncated and truncations[step].any():
                             ended = np.flatnonzero(truncations[step])
                             final_obs = np.stack(infos["final_obs"][ended]).astype(np.float32)
                             final_values[step, ended] = (
                                 agent.get_value(torch.from_numpy(final_obs).to(device)).view(-1).cpu().numpy())
+                    if stop:
+                        break
+            if stop:  # the agent is as it was before this rollout: checkpoint the state of then
+                last_checkpoint = write_checkpoint(iteration - 1, iteration_start_step, state)
+                break
 
             # The policy did not change during the rollout: log-probabilities and values in one batch
             b_obs = torch.from_numpy(obs.reshape(-1, obs_dim)).to(device)
@@ -509,13 +731,16 @@ def train(args):
                 if args.target_kl is not None and ratio_stats(logratio, args.clip_coef)[1] > args.target_kl:
                     break
 
-            # the iteration's means over its minibatches, with one host sync
-            value_loss, policy_loss, entropy = torch.stack(mb_losses).mean(0).tolist()
+            # the iteration's means over its minibatches, and whether the parameters are finite, with one host sync
+            value_loss, policy_loss, entropy, finite_params = torch.cat(
+                [torch.stack(mb_losses).mean(0), flat_params.detach().isfinite().all().view(1)]).tolist()
             # minibatches are equal in size: the mean of their means is the mean over all their samples
             old_approx_kl, approx_kl, clipfrac = torch.stack(ratio_stats(torch.cat(mb_logratios), args.clip_coef)).tolist()
-            if not np.isfinite([value_loss, policy_loss, entropy]).all():
-                raise FloatingPointError(f"non-finite loss at iteration {iteration} (global step {global_step}): "
-                                         f"value {value_loss}, policy {policy_loss}, entropy {entropy}")
+            if not (finite_params and np.isfinite([value_loss, policy_loss, entropy]).all()):
+                raise FloatingPointError(
+                    f"non-finite loss or parameters at iteration {iteration} (global step {global_step}): value "
+                    f"{value_loss}, policy {policy_loss}, entropy {entropy}; the last good checkpoint, kept, is "
+                    f"{checkpoint_path} (iteration {last_checkpoint})")
             writer.add_scalar("charts/learning_rate", lr_now, global_step)
             writer.add_scalar("charts/rpo_alpha", agent.rpo_alpha, global_step)
             writer.add_scalar("losses/value_loss", value_loss, global_step)
@@ -525,15 +750,43 @@ def train(args):
             writer.add_scalar("losses/approx_kl", approx_kl, global_step)
             writer.add_scalar("losses/clipfrac", clipfrac, global_step)
             writer.add_scalar("losses/explained_variance", explained_variance(values, returns), global_step)
-            sps = int(global_step / (time.time() - start_time))
+            sps = int((global_step - start_step) / (time.time() - start_time))
             writer.add_scalar("charts/SPS", sps, global_step)
-            if iteration % 10 == 0 or iteration == args.num_iterations:
-                print(f"iteration {iteration}/{args.num_iterations} global_step={global_step} SPS={sps}", flush=True)
+
+            state = snapshot(envs, generators)
+            if stop or iteration == args.num_iterations or (args.checkpoint_every and iteration % args.checkpoint_every == 0):
+                last_checkpoint = write_checkpoint(iteration, global_step, state)
+            report_progress(progress, args, iteration, global_step, sps, recent_returns, start_time, start_iteration)
+            if stop:
+                break
+
+        if not stop:
+            eval_episodes = args.eval_episodes if args.eval_episodes is not None else 10 * args.save_model
+            obs_stats = state["normalization"][0][0]  # env 0's observation statistics
+            if args.save_model:
+                save_atomically({"args": vars(args), "obs_dim": obs_dim, "action_dim": action_dim,
+                                 "agent": agent.state_dict(), "obs_rms": obs_stats}, os.path.join(run_dir, "model.pt"))
+            if eval_episodes:
+                eval_returns = evaluate(agent, obs_stats, args, eval_episodes, args.seed, device)
+                writer.add_scalar("eval/episodic_return", np.mean(eval_returns), global_step)
+                print(f"eval: mean return {np.mean(eval_returns):.3f} over {eval_episodes} episodes: "
+                      f"{' '.join(f'{r:.3f}' for r in eval_returns)}", flush=True)
     finally:  # what was logged stays on disk, whatever ended the run
+        for s, handler in handlers.items():
+            signal.signal(s, handler)
+        if progress is not None:
+            progress.close()
         envs.close()
         writer.close()
         if args.track:
+            if args.capture_video:  # gymnasium 1.x's RecordVideo does not reach wandb by itself
+                for video in sorted(glob.glob(os.path.join(run_dir, "videos", "**", "*.mp4"), recursive=True)):
+                    wandb.log({"videos": wandb.Video(video)})
             wandb.finish()
+    if stop:
+        print(f"stopped by signal {stop[0]}: checkpoint of iteration {last_checkpoint} in {checkpoint_path}; "
+              f"continue with --resume {run_dir}", file=sys.stderr, flush=True)
+        raise SystemExit(EXIT_INTERRUPTED)
     return run_name
 
 
@@ -546,8 +799,14 @@ def check_ent_coefs(args):
 
 
 if __name__ == "__main__":
-    args = check_args(tyro.cli(Args))
+    args = parse_args()
     check_ent_coefs(args)
+    if args.eval_model or args.resume:  # entropy sweep: a saved model, or the one run of a checkpoint
+        try:
+            evaluate_saved(args) if args.eval_model else train(args)
+        except FloatingPointError as e:
+            sys.exit(f"error: {e}")
+        sys.exit(0)
     failed = []
     for ent_coef in args.ent_coefs:
         run_args = dataclasses.replace(args, ent_coef=ent_coef, exp_name=f"{args.exp_name}_ent{ent_coef:g}")

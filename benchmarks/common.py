@@ -11,13 +11,17 @@ ONE_RUN = {"ppo_entropy_sweep.py": ["--ent-coefs", "0.01"]}
 
 
 def read_scalars(run_dir, wall_time=False):
-    """{tag: [(step, value), ...]} for every scalar under run_dir (one run's folder);
-    with wall_time, [(step, value, wall time in seconds), ...]."""
+    """{tag: [(step, value), ...]} for every scalar under run_dir (one run's folder), as TensorBoard shows
+    it: a folder's event files are read together, so a resumed run's purge hides the points its stopped
+    session logged after the checkpoint. With wall_time, [(step, value, wall time in seconds), ...]."""
+    import logging
+
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
+    logging.getLogger("tensorboard").setLevel(logging.ERROR)  # each purge is announced as a warning
     scalars = {}
-    for events in sorted(Path(run_dir).rglob("events.out.tfevents.*")):
-        acc = EventAccumulator(str(events), size_guidance={"scalars": 0})
+    for folder in run_dirs(run_dir):
+        acc = EventAccumulator(str(folder), size_guidance={"scalars": 0})
         acc.Reload()
         for tag in acc.Tags()["scalars"]:
             scalars.setdefault(tag, []).extend(

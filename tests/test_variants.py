@@ -97,7 +97,7 @@ def test_sweep_goes_on_after_a_failure(tmp_path):
     # an infinite coefficient makes the loss non-finite in the first iteration
     result = run_script("ppo_entropy_sweep.py", *PENDULUM, "--ent-coefs", "0.0", "inf", "0.01", cwd=tmp_path)
     assert result.returncode != 0
-    assert "ent_coef inf failed" in result.stderr and "non-finite loss at iteration 1" in result.stderr
+    assert "ent_coef inf failed" in result.stderr and "non-finite loss or parameters at iteration 1" in result.stderr
     assert result.stderr.strip().splitlines()[-1] == "error: 1 of 3 runs failed (ent_coef inf)"
     finished = [d for d in run_dirs(tmp_path / "runs") if "losses/value_loss" in read_scalars(d)]
     assert sorted(d.name.split("__")[1] for d in finished) == ["ppo_entropy_sweep_ent0", "ppo_entropy_sweep_ent0.01"]
