@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from conftest import ROOT, run_dirs
+from conftest import ROOT, read_scalars, run_dirs
 from benchmarks import sweep
 
 SWEEP = str(ROOT / "benchmarks" / "sweep.py")
@@ -106,22 +106,31 @@ def test_real_jobs_failure_and_rerun(tmp_path, backend):
     assert markers(out)["Pendulum-v1__ppo__1"] == status["Pendulum-v1__ppo__1"]
 
 
-def test_interrupt_stops_running_jobs_and_keeps_finished_ones(tmp_path):
+def test_interrupt_keeps_finished_jobs_and_a_rerun_resumes_the_stopped_one(tmp_path):
     out = tmp_path / "runs"
     quick = ["--methods", "ppo", "--env-ids", "Pendulum-v1", "--seeds", "1", "--total-timesteps", "512",
              "--out", str(out), *TINY]
     assert run_sweep(*quick, cwd=tmp_path).returncode == 0
-    long = ["--methods", "ppo", "rpo", "--env-ids", "Pendulum-v1", "--seeds", "1", "--total-timesteps", "10000000",
-            "--out", str(out), "--workers", "1", *TINY]
+    steps = 256 * 40
+    long = ["--methods", "ppo", "rpo", "--env-ids", "Pendulum-v1", "--seeds", "1", "--total-timesteps", str(steps),
+            "--out", str(out), "--workers", "1", *TINY, "--checkpoint-every", "2"]
     proc = subprocess.Popen([sys.executable, SWEEP, *long], cwd=tmp_path, stdout=subprocess.PIPE, text=True)
     deadline = time.time() + 120
-    while not list(out.glob("Pendulum-v1__rpo__1__*")) and time.time() < deadline:
-        time.sleep(0.5)
-    time.sleep(3)
+    while not list(out.glob("Pendulum-v1__rpo__1__*/checkpoint.pt")) and time.time() < deadline:
+        time.sleep(0.2)
+    time.sleep(2)
     proc.send_signal(signal.SIGINT)
     stdout, _ = proc.communicate(timeout=120)
     assert proc.returncode == 130, stdout
+    assert "rerun the same command" in stdout
     status = markers(out)
     assert status["Pendulum-v1__ppo__1"]["status"] == 0  # finished before: untouched
-    assert status["Pendulum-v1__rpo__1"]["status"] != 0  # stopped
-    assert "rerun the same command" in stdout
+    assert status["Pendulum-v1__rpo__1"]["status"] == 75  # stopped, with its checkpoint written
+    (stopped,) = out.glob("Pendulum-v1__rpo__1__*")
+
+    again = run_sweep(*long, cwd=tmp_path)
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert "1 to run (1 resumed)" in again.stdout
+    assert list(out.glob("Pendulum-v1__rpo__1__*")) == [stopped]  # continued in its folder
+    lr_steps = [s for s, _ in read_scalars(stopped)["charts/learning_rate"]]
+    assert lr_steps == list(range(256, steps + 1, 256))
