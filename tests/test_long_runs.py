@@ -164,3 +164,22 @@ def test_capture_video(script, env_id, tmp_path):
     frames = imageio.mimread(videos[0], memtest=False)  # decodes: a playable file
     assert len(frames) >= 100 and frames[0].ndim == 3 and np.asarray(frames[0]).std() > 0
     assert not (tmp_path / "videos").exists()
+
+
+@pytest.fixture
+def full_disk(tmp_path):
+    """A 16 KB tmpfs: too small for a checkpoint (needs root and mount; skipped elsewhere)."""
+    mount_point = tmp_path / "full"
+    mount_point.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=16k", "tmpfs", str(mount_point)],
+                      capture_output=True).returncode != 0:
+        pytest.skip("cannot mount a small tmpfs here")
+    yield mount_point
+    subprocess.run(["umount", str(mount_point)], check=True)
+
+
+def test_full_disk_at_start_is_one_line(full_disk, tmp_path):
+    result = run_script("ppo_continuous.py", *RUN, "--runs-dir", str(full_disk), cwd=tmp_path)
+    assert result.returncode != 0
+    assert result.stderr.strip().startswith("error: cannot write the checkpoint"), result.stderr
+    assert "free space" in result.stderr and len(result.stderr.strip().splitlines()) == 1
