@@ -63,13 +63,13 @@ class Args:
     runs_dir: str = "runs"
     """the folder in which the run's folder `<env>__<exp_name>__<seed>__<unix time>` is made"""
     checkpoint_every: int = 10
-    """write the run folder's `checkpoint.pt` every this many iterations (0: only at the start, the end and on SIGTERM/SIGINT)"""
+    """write the run folder's `checkpoint.pt` every this many iterations (0: only at start, end, SIGTERM/SIGINT)"""
     resume: Optional[str] = None
-    """continue the run of this checkpoint (or run folder), in its folder; flags that change the experiment are refused"""
+    """continue the run of this checkpoint or run folder, in its folder (experiment flags may not change)"""
     save_model: bool = False
     """save the trained agent, its observation-normalization statistics and args in the run folder's `model.pt`"""
     eval_episodes: Optional[int] = None
-    """episodes to evaluate at the end with the mean action and frozen normalization (default 10 with --save-model, else 0)"""
+    """episodes evaluated at the end, mean action, frozen normalization (default 10 with --save-model, else 0)"""
     eval_model: Optional[str] = None
     """evaluate this saved `model.pt` for --eval-episodes (default 10) and exit; its args are the defaults"""
 
@@ -159,7 +159,8 @@ def parse_args():
         defaults = Args(**{**{k: v for k, v in saved.items() if k in names},
                            "resume": args.resume, "eval_model": args.eval_model})
         args = tyro.cli(Args, default=defaults)
-        changed = [n for n in sorted(names - RESUMABLE_CHANGES) if args.resume and getattr(args, n) != getattr(defaults, n)]
+        experiment = sorted(names - RESUMABLE_CHANGES) if args.resume else []
+        changed = [n for n in experiment if getattr(args, n) != getattr(defaults, n)]
         if changed:
             sys.exit(f"error: --resume cannot change {', '.join('--' + n.replace('_', '-') for n in changed)} "
                      f"(the run has {', '.join(f'{n}={getattr(defaults, n)!r}' for n in changed)}); "
@@ -488,7 +489,8 @@ def snapshot(envs, generators):
     rng = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state(),
            "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None}
     for name, generator in generators.items():
-        rng[name] = generator.get_state() if isinstance(generator, torch.Generator) else dict(generator.bit_generator.state)
+        is_torch = isinstance(generator, torch.Generator)
+        rng[name] = generator.get_state() if is_torch else dict(generator.bit_generator.state)
     return {"normalization": stats, "rng": rng}
 
 
@@ -547,7 +549,7 @@ def evaluate_saved(args):
 
 
 def progress_bar(args, global_step):
-    """tqdm's bar when stderr is a terminal and tqdm is installed; None otherwise (then report_progress prints lines)."""
+    """tqdm's bar when stderr is a terminal and tqdm is installed; else None (report_progress prints lines)."""
     if not sys.stderr.isatty():
         return None
     try:
@@ -580,7 +582,8 @@ def train(args):
             print(f"run {run_dir} is finished (global step {checkpoint['global_step']}): nothing to resume", flush=True)
             return os.path.basename(run_dir)
     else:
-        run_dir = os.path.join(args.runs_dir, f"{args.env_id.replace('/', '-')}__{args.exp_name}__{args.seed}__{int(time.time())}")
+        run_name = f"{args.env_id.replace('/', '-')}__{args.exp_name}__{args.seed}__{int(time.time())}"
+        run_dir = os.path.join(args.runs_dir, run_name)
     run_name = os.path.basename(run_dir)
 
     # TRY NOT TO MODIFY: seeding
@@ -632,7 +635,8 @@ def train(args):
         try:
             save_atomically({"args": vars(args), "iteration": iteration, "global_step": global_step,
                              "learning_rate": optimizer.param_groups[0]["lr"], "rpo_alpha": agent.rpo_alpha,
-                             "agent": agent.state_dict(), "optimizer": optimizer.state_dict(), **state}, checkpoint_path)
+                             "agent": agent.state_dict(), "optimizer": optimizer.state_dict(), **state},
+                            checkpoint_path)
             return iteration
         except Exception as e:
             if at_start:  # a full disk, say: before any training
@@ -644,7 +648,8 @@ def train(args):
     stop = []  # SIGTERM / SIGINT: finish the step, write the checkpoint, exit with EXIT_INTERRUPTED
     handlers = {}
     if threading.current_thread() is threading.main_thread():
-        handlers = {s: signal.signal(s, lambda signum, frame: stop.append(signum)) for s in (signal.SIGTERM, signal.SIGINT)}
+        handlers = {s: signal.signal(s, lambda signum, frame: stop.append(signum))
+                    for s in (signal.SIGTERM, signal.SIGINT)}
 
     # TRY NOT TO MODIFY: start the game
     global_step, start_iteration = 0, 1
@@ -735,7 +740,8 @@ def train(args):
             value_loss, policy_loss, entropy, finite_params = torch.cat(
                 [torch.stack(mb_losses).mean(0), flat_params.detach().isfinite().all().view(1)]).tolist()
             # minibatches are equal in size: the mean of their means is the mean over all their samples
-            old_approx_kl, approx_kl, clipfrac = torch.stack(ratio_stats(torch.cat(mb_logratios), args.clip_coef)).tolist()
+            old_approx_kl, approx_kl, clipfrac = torch.stack(
+                ratio_stats(torch.cat(mb_logratios), args.clip_coef)).tolist()
             if not (finite_params and np.isfinite([value_loss, policy_loss, entropy]).all()):
                 raise FloatingPointError(
                     f"non-finite loss or parameters at iteration {iteration} (global step {global_step}): value "
@@ -754,7 +760,8 @@ def train(args):
             writer.add_scalar("charts/SPS", sps, global_step)
 
             state = snapshot(envs, generators)
-            if stop or iteration == args.num_iterations or (args.checkpoint_every and iteration % args.checkpoint_every == 0):
+            periodic = args.checkpoint_every and iteration % args.checkpoint_every == 0
+            if stop or periodic or iteration == args.num_iterations:
                 last_checkpoint = write_checkpoint(iteration, global_step, state)
             report_progress(progress, args, iteration, global_step, sps, recent_returns, start_time, start_iteration)
             if stop:
