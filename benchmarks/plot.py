@@ -8,7 +8,8 @@ as the scripts name them, `<env>__<method>__<seed>__<unix time>` (the method is 
 (a job rerun from scratch) counts once: the run that got furthest. Writes into OUT:
 - `returns.png`, `entropy.png`: `charts/episodic_return` and `losses/entropy` against timesteps, one
   panel per task, mean over seeds with a band of one standard deviation, each method in a fixed colour;
-- `table.md`, `table.csv`: the final return per task and method, Table-3 style (see FINAL);
+- `table.md`, `table.csv`: the final return per task and method, Table-3 style (see FINAL), and
+  `runs.csv`: each run's final return and last step;
 - `aggregates.md`, `aggregates.csv`, `aggregates.png`, `improvement.png`: rliable's IQM and mean of
   normalized scores with 95% stratified-bootstrap intervals, and the probability that RPO improves on
   each other method (needs the `benchmarks` extra's rliable).
@@ -130,6 +131,18 @@ def final_table(runs):
     return rows
 
 
+def write_runs(runs, out):
+    """runs.csv: one line per run, what the table is made of."""
+    with open(out / "runs.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["task", "method", "seed", "final_return", "episodes", "last_step"])
+        for (task, method), seeds in sorted(runs.items()):
+            for seed, scalars in sorted(seeds.items()):
+                last_step = max(points[-1][0] for points in scalars.values() if points)
+                writer.writerow([task, method, seed, f"{final_return(scalars):.4f}",
+                                 len(scalars.get("charts/episodic_return", [])), last_step])
+
+
 def write_table(rows, methods, out):
     tasks = sorted({r[0] for r in rows})
     cell = {(r[0], r[1]): f"{r[3]:.2f} ± {r[4]:.2f} ({r[2]})" for r in rows}
@@ -235,6 +248,7 @@ def main(argv=None):
     plot_curves(runs, "charts/episodic_return", "episodic return", out / "returns.png", args.smooth)
     plot_curves(runs, "losses/entropy", "policy entropy", out / "entropy.png", args.smooth)
     print(write_table(final_table(runs), methods, out))
+    write_runs(runs, out)
     summary = aggregates(runs, methods, out, args.reps)
     if summary:
         print()

@@ -154,15 +154,16 @@ def test_progress_lines_without_a_terminal(tmp_path):
 def test_capture_video(script, env_id, tmp_path):
     imageio = pytest.importorskip("imageio")
     pytest.importorskip("moviepy")
-    result = run_script(script, *ONE_RUN.get(script, []), "--env-id", env_id, "--total-timesteps", "1024",
-                        "--num-steps", "1024", "--num-minibatches", "4", "--update-epochs", "1", "--capture-video",
+    # a run shorter than an episode: closing the env at the end saves the episode recorded so far
+    result = run_script(script, *ONE_RUN.get(script, []), "--env-id", env_id, "--total-timesteps", "256",
+                        "--num-steps", "256", "--num-minibatches", "4", "--update-epochs", "1", "--capture-video",
                         cwd=tmp_path, env={"MUJOCO_GL": "egl"})
     assert result.returncode == 0, result.stderr[-3000:]
     (run_dir,) = run_dirs(tmp_path / "runs")
     videos = sorted((run_dir / "videos").rglob("*.mp4"))
     assert videos, list(run_dir.rglob("*"))
     frames = imageio.mimread(videos[0], memtest=False)  # decodes: a playable file
-    assert len(frames) >= 100 and frames[0].ndim == 3 and np.asarray(frames[0]).std() > 0
+    assert len(frames) >= 200 and frames[0].ndim == 3 and np.asarray(frames[0]).std() > 0
     assert not (tmp_path / "videos").exists()
 
 
