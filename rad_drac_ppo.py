@@ -700,14 +700,13 @@ def train(args):
                     for s in (signal.SIGTERM, signal.SIGINT)}
 
     # TRY NOT TO MODIFY: start the game
-    global_step, start_iteration = 0, 1
-    next_obs, _ = envs.reset(seed=args.seed)
+    global_step, start_iteration = (checkpoint["global_step"], checkpoint["iteration"] + 1) if checkpoint else (0, 1)
+    # a resumed run starts new episodes (simulators' states are not in checkpoints), seeded by (seed, iteration)
+    resumed_seed = int(np.random.SeedSequence([args.seed, start_iteration]).generate_state(1)[0])
+    next_obs, _ = envs.reset(seed=resumed_seed if checkpoint else args.seed)
     if checkpoint is not None:
         agent.load_state_dict(checkpoint["agent"])
         optimizer.load_state_dict(checkpoint["optimizer"])
-        global_step, start_iteration = checkpoint["global_step"], checkpoint["iteration"] + 1
-        # new episodes: simulators' states are not in the checkpoint
-        next_obs, _ = envs.reset(seed=int(np.random.SeedSequence([args.seed, start_iteration]).generate_state(1)[0]))
         restore(checkpoint, envs, generators)
     if args.method == "rad":  # RAD: the agent sees, and the buffer stores, augmented observations
         next_obs = random_amplitude_scaling(next_obs, args.aug_low, args.aug_high, aug_rng)
