@@ -84,8 +84,13 @@ def smoothed_curve(points, smooth, grid):
     return np.interp(grid, steps, values, left=np.nan, right=np.nan)
 
 
+def steps_label(x, _=None):
+    return f"{x / 1e6:g}M" if abs(x) >= 1e6 else f"{x / 1e3:g}k" if x else "0"
+
+
 def plot_curves(runs, tag, ylabel, path, smooth):
     import matplotlib
+    import matplotlib.ticker
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -107,6 +112,7 @@ def plot_curves(runs, tag, ylabel, path, smooth):
                 mean, std = np.nanmean(values, 0), np.nanstd(values, 0)
             ax.plot(grid, mean, color=color(method), label=f"{method} ({len(curves)})", lw=1.5)
             ax.fill_between(grid, mean - std, mean + std, color=color(method), alpha=0.2, lw=0)
+        ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(steps_label))
         ax.set_title(task, fontsize=10)
         ax.set_xlabel("timesteps")
         ax.set_ylabel(ylabel)
