@@ -56,13 +56,26 @@ def load_runs(root):
             continue
         scalars = read_scalars(run_dir)
         key = (task_id(parts[0]), parts[1], int(parts[2]))
-        last_step = max((points[-1][0] for points in scalars.values() if points), default=-1)
-        if key not in found or last_step > found[key][0]:
-            found[key] = (last_step, scalars)
+        if key not in found or last_step(scalars) > found[key][0]:
+            found[key] = (last_step(scalars), scalars)
     runs = defaultdict(dict)
     for (task, method, seed), (_, scalars) in sorted(found.items()):
         runs[task, method][seed] = scalars
     return runs
+
+
+def last_step(scalars):
+    return max((points[-1][0] for points in scalars.values() if points), default=-1)
+
+
+def pyplot():
+    """matplotlib's pyplot, drawing to files only."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
 
 
 def method_order(runs):
@@ -89,12 +102,9 @@ def steps_label(x, _=None):
 
 
 def plot_curves(runs, tag, ylabel, path, smooth):
-    import matplotlib
     import matplotlib.ticker
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     tasks = sorted({t for t, _ in runs})
     cols = min(4, len(tasks))
     rows = -(-len(tasks) // cols)
@@ -144,9 +154,8 @@ def write_runs(runs, out):
         writer.writerow(["task", "method", "seed", "final_return", "episodes", "last_step"])
         for (task, method), seeds in sorted(runs.items()):
             for seed, scalars in sorted(seeds.items()):
-                last_step = max(points[-1][0] for points in scalars.values() if points)
                 writer.writerow([task, method, seed, f"{final_return(scalars):.4f}",
-                                 len(scalars.get("charts/episodic_return", [])), last_step])
+                                 len(scalars.get("charts/episodic_return", [])), last_step(scalars)])
 
 
 def write_table(rows, methods, out):
@@ -192,11 +201,7 @@ def aggregates(runs, methods, out, reps):
     except ImportError as e:
         print(f"[plot] no aggregates: rliable is missing ({e}); fix: pip install -e '.[benchmarks]'", file=sys.stderr)
         return None
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     matrices, tasks, how = normalized_scores(runs, methods)
     if not tasks:
         print("[plot] no aggregates: no task was run by every method", file=sys.stderr)

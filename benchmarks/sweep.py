@@ -158,7 +158,7 @@ class Job:
 
 
 def build_jobs(methods, env_ids, seeds, total_timesteps, extra=()):
-    """The cross product, methods outermost, so that early jobs cover every method."""
+    """The cross product, seeds outermost, so that the first jobs cover every method and task."""
     return [Job(m, env, seed, total_timesteps, tuple(extra)) for seed in seeds for env in env_ids for m in methods]
 
 

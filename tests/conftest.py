@@ -31,6 +31,12 @@ def run_script(script, *flags, cwd, env=None, path=None):
                           capture_output=True, text=True, timeout=600)
 
 
+def run_sweep(*flags, cwd, timeout=600):
+    """benchmarks/sweep.py as its own process; returns the CompletedProcess."""
+    return subprocess.run([sys.executable, str(ROOT / "benchmarks" / "sweep.py"), *flags], cwd=cwd,
+                          capture_output=True, text=True, timeout=timeout)
+
+
 def train(script, tmp_path, *flags):
     """Run a short training in tmp_path and return the scalars of its one run."""
     tmp_path.mkdir(parents=True, exist_ok=True)

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import ROOT, read_scalars, run_dirs
+from conftest import ROOT, read_scalars, run_dirs, run_sweep
 
 pytest.importorskip("matplotlib")
 pytest.importorskip("rliable")
@@ -15,11 +15,9 @@ pytest.importorskip("rliable")
 
 def test_plot_figures_table_and_aggregates(tmp_path):
     runs = tmp_path / "runs"
-    sweep = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "sweep.py"), "--methods", "ppo", "rpo", "--env-ids", "Pendulum-v1",
-         "dm_control/pendulum-swingup-v0", "--seeds", "2", "--total-timesteps", "2048", "--out", str(runs),
-         "--", "--num-steps", "1024", "--num-minibatches", "4", "--update-epochs", "1"],
-        capture_output=True, text=True, timeout=600)
+    sweep = run_sweep("--methods", "ppo", "rpo", "--env-ids", "Pendulum-v1", "dm_control/pendulum-swingup-v0",
+                      "--seeds", "2", "--total-timesteps", "2048", "--out", str(runs),
+                      "--", "--num-steps", "1024", "--num-minibatches", "4", "--update-epochs", "1", cwd=tmp_path)
     assert sweep.returncode == 0, sweep.stdout + sweep.stderr
     figures = tmp_path / "figures"
     result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "plot.py"), str(runs), "--out", str(figures),

@@ -8,15 +8,11 @@ import time
 
 import pytest
 
-from conftest import ROOT, read_scalars, run_dirs
+from conftest import ROOT, read_scalars, run_dirs, run_sweep
 from benchmarks import sweep
 
 SWEEP = str(ROOT / "benchmarks" / "sweep.py")
 TINY = ["--", "--num-steps", "256", "--num-minibatches", "2", "--update-epochs", "1"]
-
-
-def run_sweep(*flags, cwd, timeout=600):
-    return subprocess.run([sys.executable, SWEEP, *flags], cwd=cwd, capture_output=True, text=True, timeout=timeout)
 
 
 def dry_run(*flags):
