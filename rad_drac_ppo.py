@@ -841,8 +841,6 @@ def train(args):
                 print(f"eval: mean return {np.mean(eval_returns):.3f} over {eval_episodes} episodes: "
                       f"{' '.join(f'{r:.3f}' for r in eval_returns)}", flush=True)
     finally:  # what was logged stays on disk, whatever ended the run
-        for s, handler in handlers.items():
-            signal.signal(s, handler)
         if progress is not None:
             progress.close()
         envs.close()
@@ -852,6 +850,8 @@ def train(args):
                 for video in sorted(glob.glob(os.path.join(run_dir, "videos", "**", "*.mp4"), recursive=True)):
                     wandb.log({"videos": wandb.Video(video)})
             wandb.finish()
+        for s, handler in handlers.items():  # last: a signal during the teardown still exits EXIT_INTERRUPTED
+            signal.signal(s, handler)
     if stop:
         print(f"stopped by signal {stop[0]}: checkpoint of iteration {last_checkpoint} in {checkpoint_path}; "
               f"continue with --resume {run_dir}", file=sys.stderr, flush=True)

@@ -107,14 +107,14 @@ def test_interrupt_keeps_finished_jobs_and_a_rerun_resumes_the_stopped_one(tmp_p
     quick = ["--methods", "ppo", "--env-ids", "Pendulum-v1", "--seeds", "1", "--total-timesteps", "512",
              "--out", str(out), *TINY]
     assert run_sweep(*quick, cwd=tmp_path).returncode == 0
-    steps = 256 * 40
+    steps = 256 * 100  # long enough not to end before the signal, on a busy machine too
     long = ["--methods", "ppo", "rpo", "--env-ids", "Pendulum-v1", "--seeds", "1", "--total-timesteps", str(steps),
             "--out", str(out), "--workers", "1", *TINY, "--checkpoint-every", "2"]
     proc = subprocess.Popen([sys.executable, SWEEP, *long], cwd=tmp_path, stdout=subprocess.PIPE, text=True)
     deadline = time.time() + 120
     while not list(out.glob("Pendulum-v1__rpo__1__*/checkpoint.pt")) and time.time() < deadline:
         time.sleep(0.2)
-    time.sleep(2)
+    time.sleep(0.5)  # the iteration-0 checkpoint is written: the job is in its training loop
     proc.send_signal(signal.SIGINT)
     stdout, _ = proc.communicate(timeout=120)
     assert proc.returncode == 130, stdout
