@@ -340,22 +340,38 @@ class Agent(nn.Module):
 
 
 def flatten_parameters(module):
-    """Move every parameter and its gradient into one contiguous buffer and return it as a Parameter.
-
-    The module's parameters become views into it, so the forward pass is unchanged, backward
-    accumulates into the flat gradient, and gradient clipping and Adam (elementwise) touch one
-    tensor instead of one per layer: the same update up to float rounding, at a fraction of the
-    per-call overhead. Gradients must then be zeroed in place, never set to None.
-    """
+    """Move every parameter into one contiguous tensor and return it. The module's parameters become
+    views into it, so the forward pass is unchanged, and gradient clipping and Adam (elementwise) touch
+    one tensor instead of one per layer: the same update up to float rounding, at less per-call overhead."""
     params = list(module.parameters())
-    flat = nn.Parameter(torch.cat([p.detach().reshape(-1) for p in params]))
-    flat.grad = torch.zeros_like(flat)
+    flat = torch.cat([p.detach().reshape(-1) for p in params])
     offset = 0
     for p in params:
-        p.data = flat.data[offset:offset + p.numel()].view_as(p)
-        p.grad = flat.grad[offset:offset + p.numel()].view_as(p)
+        p.data = flat[offset:offset + p.numel()].view_as(p)
         offset += p.numel()
     return flat
+
+
+def clip_grad_norm(grad, max_norm):
+    """`grad` scaled as torch.nn.utils.clip_grad_norm_ scales it (a new tensor)."""
+    return grad * torch.clamp(max_norm / (torch.linalg.vector_norm(grad) + 1e-6), max=1.0)
+
+
+def adam_state(flat_params):
+    """Adam's state for one flat parameter tensor: its step count (float64, so that the bias corrections
+    are computed as torch.optim.Adam computes them, in double) and two moment estimates."""
+    return {"step": torch.zeros((), dtype=torch.float64, device=flat_params.device),
+            "exp_avg": torch.zeros_like(flat_params), "exp_avg_sq": torch.zeros_like(flat_params)}
+
+
+def adam_step(flat_params, grad, adam, lr, betas=(0.9, 0.999), eps=1e-5):
+    """torch.optim.Adam's update of `flat_params` in place (eps 1e-5: CleanRL's), written out so that
+    --compile puts the whole minibatch step, loss to parameters, in one graph."""
+    adam["step"] += 1
+    adam["exp_avg"].lerp_(grad, 1 - betas[0])
+    adam["exp_avg_sq"].mul_(betas[1]).addcmul_(grad, grad, value=1 - betas[1])
+    denom = (adam["exp_avg_sq"].sqrt() / (1 - betas[1] ** adam["step"]).sqrt()).add_(eps)
+    flat_params.sub_(adam["exp_avg"] / denom * (lr / (1 - betas[0] ** adam["step"])))
 
 
 def compute_gae(rewards, values, terminations, truncations, final_values, next_value, gamma, gae_lambda,
@@ -609,11 +625,26 @@ def train(args):
     action_dtype = envs.single_action_space.dtype
     agent = Agent(obs_dim, action_dim, args.dist, args.rpo_alpha).to(device)
     flat_params = flatten_parameters(agent)
-    optimizer = torch.optim.Adam([flat_params], lr=args.learning_rate, eps=1e-5, fused=True)
-    if args.compile:  # floats (clip_coef, an annealed rpo_alpha) as inputs, so a new value does not recompile
-        torch._dynamo.config.specialize_float = False
+    params = list(agent.parameters())
+    adam = adam_state(flat_params)
+    lr_now = args.learning_rate
+
+    def update_step(minibatch, lr):
+        """One minibatch: the PPO loss's gradient, its norm clipped, an Adam step (what loss.backward(),
+        clip_grad_norm_ and torch.optim.Adam do, up to float rounding). Returns the loss terms and log-ratios."""
+        loss, losses, logratio = ppo_loss(agent, *minibatch, args)
+        grad = torch.cat([g.view(-1) for g in torch.autograd.grad(loss, params)])
+        with torch.no_grad():
+            adam_step(flat_params, clip_grad_norm(grad, args.max_grad_norm), adam, lr)
+        return losses, logratio
+
+    if args.compile:  # the whole minibatch step as one compiled graph
+        torch._dynamo.reset()  # this run's closure replaces an earlier run's (the entropy sweep runs several)
+        if hasattr(torch._dynamo.config, "trace_autograd_ops"):  # newer torch: autograd.grad inside the graph
+            torch._dynamo.config.trace_autograd_ops = True
+        torch._dynamo.config.specialize_float = False  # floats (lr, an annealed rpo_alpha) as inputs: no recompile
         torch._inductor.config.fallback_random = True  # RPO's z from torch's own generator, as in eager
-    loss_fn = torch.compile(ppo_loss) if args.compile else ppo_loss
+        update_step = torch.compile(update_step)
     noise_dist = agent.dist(torch.zeros(action_dim, device=device), torch.ones(action_dim, device=device),
                             validate_args=False)
     generators = {}  # random-number generators of the script's own, for the checkpoints
@@ -632,8 +663,8 @@ def train(args):
     def write_checkpoint(iteration, global_step, state, at_start=False):
         try:
             save_atomically({"args": vars(args), "iteration": iteration, "global_step": global_step,
-                             "learning_rate": optimizer.param_groups[0]["lr"], "rpo_alpha": agent.rpo_alpha,
-                             "agent": agent.state_dict(), "optimizer": optimizer.state_dict(), **state},
+                             "learning_rate": lr_now, "rpo_alpha": agent.rpo_alpha, "agent": agent.state_dict(),
+                             "adam": adam, **state},
                             checkpoint_path)
             return iteration
         except Exception as e:
@@ -656,7 +687,8 @@ def train(args):
     next_obs, _ = envs.reset(seed=resumed_seed if checkpoint else args.seed)
     if checkpoint is not None:
         agent.load_state_dict(checkpoint["agent"])
-        optimizer.load_state_dict(checkpoint["optimizer"])
+        for name, value in checkpoint["adam"].items():
+            adam[name].copy_(value)
         restore(checkpoint, envs, generators)
     state = snapshot(envs, generators)
     last_checkpoint = checkpoint["iteration"] if checkpoint else write_checkpoint(0, 0, state, at_start=True)
@@ -669,7 +701,6 @@ def train(args):
             # Annealing the rate if instructed to do so.
             frac = 1.0 - (iteration - 1.0) / args.num_iterations
             lr_now = frac * args.learning_rate if args.anneal_lr else args.learning_rate
-            optimizer.param_groups[0]["lr"] = lr_now
 
             with torch.inference_mode():
                 noise = noise_dist.sample((args.num_steps, args.num_envs)).cpu().numpy()
@@ -722,11 +753,7 @@ def train(args):
                 batch = [t[b_inds] for t in (b_obs, b_actions, b_logprobs, b_advantages, b_returns, b_values)]
                 for start in range(0, args.batch_size, args.minibatch_size):
                     minibatch = [t[start:start + args.minibatch_size] for t in batch]
-                    loss, losses, logratio = loss_fn(agent, *minibatch, args)
-                    flat_params.grad.zero_()
-                    loss.backward()
-                    nn.utils.clip_grad_norm_(flat_params, args.max_grad_norm, foreach=False)
-                    optimizer.step()
+                    losses, logratio = update_step(minibatch, lr_now)
                     mb_losses.append(losses)
                     mb_logratios.append(logratio)
                 # CleanRL's early stop: the last minibatch's approx_kl
@@ -735,7 +762,7 @@ def train(args):
 
             # the iteration's means over its minibatches, and whether the parameters are finite, with one host sync
             value_loss, policy_loss, entropy, finite_params = torch.cat(
-                [torch.stack(mb_losses).mean(0), flat_params.detach().isfinite().all().view(1)]).tolist()
+                [torch.stack(mb_losses).mean(0), flat_params.isfinite().all().view(1)]).tolist()
             # minibatches are equal in size: the mean of their means is the mean over all their samples
             old_approx_kl, approx_kl, clipfrac = torch.stack(
                 ratio_stats(torch.cat(mb_logratios), args.clip_coef)).tolist()

@@ -131,26 +131,30 @@ def test_numpy_policy_matches_torch():
     assert np.allclose(agent.numpy_policy()(x.numpy(), noise.numpy()), expected, atol=1e-6)
 
 
-def test_flat_parameters_train_like_separate_ones():
-    """One Adam on the flat buffer gives the same parameters as Adam on each tensor."""
+def test_flat_adam_step_equals_torch_adam_on_separate_parameters():
+    """flatten_parameters + clip_grad_norm + adam_step train as clip_grad_norm_ + torch.optim.Adam on each tensor."""
     module = load_script("rpo_continuous.py")
     separate, flat_agent = make_agent(alpha=0.0), make_agent(alpha=0.0)
     flat = module.flatten_parameters(flat_agent)
+    params = list(flat_agent.parameters())
+    adam = module.adam_state(flat)
     opt_separate = torch.optim.Adam(separate.parameters(), lr=1e-2, eps=1e-5)
-    opt_flat = torch.optim.Adam([flat], lr=1e-2, eps=1e-5, fused=True)
     x, action = torch.randn(64, OBS_DIM), torch.randn(64, ACT_DIM)
-    for _ in range(20):
-        for agent, opt, params in ((separate, opt_separate, list(separate.parameters())), (flat_agent, opt_flat, flat)):
-            _, logprob, _, value = agent.get_action_and_value(x, action)
-            loss = -logprob.mean() + value.pow(2).mean()
-            if params is flat:
-                flat.grad.zero_()
-            else:
-                opt.zero_grad()
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(params, 0.5)
-            opt.step()
+    clipped = []
+    for i in range(30):
+        max_norm = 0.5 if i % 2 else 1e6  # clipped, then not
+        _, logprob, _, value = separate.get_action_and_value(x, action)
+        opt_separate.zero_grad()
+        (-logprob.mean() + value.pow(2).mean()).backward()
+        clipped.append(float(torch.nn.utils.clip_grad_norm_(list(separate.parameters()), max_norm)) > max_norm)
+        opt_separate.step()
+        _, logprob, _, value = flat_agent.get_action_and_value(x, action)
+        grad = torch.cat([g.view(-1) for g in torch.autograd.grad(-logprob.mean() + value.pow(2).mean(), params)])
+        with torch.no_grad():
+            module.adam_step(flat, module.clip_grad_norm(grad, max_norm), adam, 1e-2)
+    assert any(clipped) and not all(clipped)  # both branches of the clipping were taken
     for p, q in zip(separate.parameters(), flat_agent.parameters()):
         assert torch.allclose(p, q, atol=1e-5)
+    assert opt_separate.state[separate.actor_logstd]["step"] == adam["step"] == 30
     assert not torch.allclose(separate.actor_logstd, make_agent(alpha=0.0).actor_logstd)  # it did train
     assert flat_agent.actor_logstd.data_ptr() >= flat.data_ptr()  # a view into the buffer
