@@ -17,6 +17,7 @@ import dataclasses
 import glob
 import os
 import random
+import shutil
 import signal
 import sys
 import threading
@@ -130,6 +131,9 @@ def check_args(args):
         sys.exit(f"error: unknown --dist {args.dist!r}; choose one of {', '.join(DISTRIBUTIONS)}")
     if args.rpo_alpha < 0:
         sys.exit(f"error: --rpo-alpha must be >= 0 (got {args.rpo_alpha}); 0 is PPO, the paper's default is 0.5")
+    if args.compile and not (os.environ.get("CXX") or any(map(shutil.which, ("g++", "clang++", "c++", "cl")))):
+        sys.exit("error: --compile needs a C++ compiler (torch.compile builds C++ on the CPU): install g++ or "
+                 "clang++ (or name one in CXX), or drop --compile")
     for name in ("num_envs", "num_steps", "num_minibatches", "update_epochs", "total_timesteps"):
         if getattr(args, name) < 1:
             sys.exit(f"error: --{name.replace('_', '-')} must be >= 1 (got {getattr(args, name)})")
