@@ -1,16 +1,17 @@
-"""Training steps/s of each script against the environment alone, in one run.
+"""Training steps/s of each script against the environment alone, on the same machine at the same time.
 
     python benchmarks/throughput.py --env-id HalfCheetah-v4 --steps 40960
 
 The environment is stepped with random actions through the scripts' own wrapper chain
-(`make_envs` of ppo_continuous.py: the same vector env, wrappers and autoreset), before and after
-the training runs; the table gives the mean of the two. Each script trains for `--steps` steps at its
-defaults (1 env, 2048 steps, 32 minibatches, 10 epochs) as its own process, exactly as a user runs it.
-Its steps/s is the steady state: steps over wall time from the end of the first iteration to the end
-of the last (read from the run's TensorBoard events), so start-up and `--compile`'s compilation are
-left out; its own last `charts/SPS` (first iteration included) is shown beside it. The ratio is
-training steps/s over env-only steps/s.
-"""
+(`make_envs` of ppo_continuous.py: the same vector env, wrappers and autoreset) right before and
+right after each training run, and that run's ratio is its training steps/s over the mean of the two:
+a shared machine whose speed drifts from minute to minute moves both alike. Each script trains for
+`--steps` steps at its defaults (1 env, 2048 steps, 32 minibatches, 10 epochs) as its own process,
+exactly as a user runs it. Its steps/s is the steady state: steps over wall time from the end of the
+first iteration to the end of the last (read from the run's TensorBoard events), so start-up and
+`--compile`'s compilation are left out; its own last `charts/SPS` (first iteration included) is
+shown beside it. With `--repeats R` every script runs R times, interleaved; the table gives medians
+and the range of the ratio."""
 
 import argparse
 import os
@@ -59,21 +60,29 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--env-id", default="HalfCheetah-v4")
     parser.add_argument("--steps", type=int, default=40960, help="training steps per script (at least 2 rollouts)")
+    parser.add_argument("--env-steps", type=int, default=8192, help="env-only steps before and after each run")
+    parser.add_argument("--repeats", type=int, default=1, help="runs of each script, interleaved")
     parser.add_argument("--scripts", nargs="+", default=SCRIPTS)
     parser.add_argument("--extra", nargs=argparse.REMAINDER, default=[], help="flags passed to every script")
     args = parser.parse_args()
 
-    before = env_only_sps(args.env_id, args.steps)
-    rows = [(script, *training_sps(script, args.env_id, args.steps, args.extra)) for script in args.scripts]
-    env_sps = float(np.mean([before, env_only_sps(args.env_id, args.steps)]))
+    results = {script: [] for script in args.scripts}  # (env-only, training, charts/SPS) of each run
+    for _ in range(args.repeats):
+        for script in args.scripts:
+            before = env_only_sps(args.env_id, args.env_steps)
+            sps, logged = training_sps(script, args.env_id, args.steps, args.extra)
+            env_sps = float(np.mean([before, env_only_sps(args.env_id, args.env_steps)]))
+            results[script].append((env_sps, sps, logged))
 
     extra = " ".join(args.extra)
-    print(f"{args.env_id}, {args.steps} steps, {os.cpu_count()} cores")
-    print("| run | steps/s | training / env-only | charts/SPS (whole run) |")
-    print("|-|-|-|-|")
-    print(f"| env only (random actions, same wrapper chain) | {env_sps:,.0f} | 1.00 | |")
-    for script, sps, logged in rows:
-        print(f"| {script} {extra} | {sps:,.0f} | {sps / env_sps:.2f} | {logged:,.0f} |")
+    print(f"{args.env_id}, {args.steps} steps a run, {args.repeats} run(s) a script, {os.cpu_count()} cores")
+    print("| run | env only steps/s | training steps/s | training / env-only | range | charts/SPS (whole run) |")
+    print("|-|-|-|-|-|-|")
+    for script, runs in results.items():
+        env_sps, sps, logged = np.median(np.array(runs), axis=0)
+        ratios = [s / e for e, s, _ in runs]
+        print(f"| {script} {extra} | {env_sps:,.0f} | {sps:,.0f} | {np.median(ratios):.2f} | "
+              f"{min(ratios):.2f}-{max(ratios):.2f} | {logged:,.0f} |")
 
 
 if __name__ == "__main__":
