@@ -57,7 +57,7 @@ class Args:
     capture_video: bool = False
     """whether to capture videos of the agent (env 0) into the run folder's `videos/`"""
     compile: bool = False
-    """if toggled, the minibatch loss is compiled with `torch.compile` (startup cost, faster update)"""
+    """if toggled, the whole minibatch step (loss, gradient, clipping, Adam) is one `torch.compile` graph (needs a C++ compiler; seconds to compile, then a faster update)"""
     runs_dir: str = "runs"
     """the folder in which the run's folder `<env>__<exp_name>__<seed>__<unix time>` is made"""
     checkpoint_every: int = 10
