@@ -36,6 +36,10 @@ from torch.distributions import Gumbel, Laplace, Normal
 
 DISTRIBUTIONS = {"normal": Normal, "laplace": Laplace, "gumbel": Gumbel}
 EXIT_INTERRUPTED = 75  # the exit status of a run stopped by SIGTERM/SIGINT after its checkpoint (EX_TEMPFAIL)
+# checkpoints and models hold tensors, numpy arrays and plain values: numpy's arrays, scalars and dtypes are all
+# torch.load(weights_only=True) must build beyond its own types (anything else in a file is refused, never run)
+NUMPY_GLOBALS = [np.ndarray, np.dtype, np.ndarray.__reduce__(np.zeros(1))[0], np.float64(0).__reduce__()[0],
+                 *{type(np.dtype(code)) for code in np.typecodes["AllFloat"] + np.typecodes["AllInteger"] + "?"}]
 # the flags --resume lets change: they do not change the experiment
 RESUMABLE_CHANGES = {"cuda", "track", "wandb_project_name", "wandb_entity", "capture_video", "compile", "runs_dir",
                      "checkpoint_every", "resume", "save_model", "eval_episodes", "eval_model"}
@@ -463,11 +467,20 @@ def checkpoint_file(path):
 
 
 def load_file(path):
-    """A checkpoint or saved model (a pickle: load only files you trust), or a one-line exit."""
+    """A checkpoint or saved model, built from tensors, numpy arrays and plain values only (a file that holds
+    anything else is refused: unpickling it could run code), or a one-line exit."""
     try:
-        return torch.load(path, map_location="cpu", weights_only=False)
+        with torch.serialization.safe_globals(NUMPY_GLOBALS):
+            return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:
-        sys.exit(f"error: cannot read {path} ({type(e).__name__}: {e}); give a checkpoint.pt, model.pt or run folder")
+        text = str(e)
+        if "Weights only load failed" in text:  # the file asks to build something else: its last line says what
+            reason = text.split("Check the documentation")[0].strip().splitlines()[-1].split(". Please use")[0]
+            sys.exit(f"error: refusing {path}: it holds more than tensors, arrays and plain values "
+                     f"({reason.replace('WeightsUnpickler error:', '').strip().rstrip('.')}), and loading it could run code; "
+                     "give a checkpoint.pt or model.pt that these scripts wrote")
+        sys.exit(f"error: cannot read {path} ({type(e).__name__}: {' '.join(text.split())}); give a checkpoint.pt, "
+                 "model.pt or run folder")
 
 
 def save_atomically(obj, path):
@@ -505,7 +518,7 @@ def snapshot(envs, generators):
               (r.return_rms.mean.copy(), r.return_rms.var.copy(), r.return_rms.count, r.discounted_reward.copy()))
              for o, r in normalizers(envs.envs)]
     rng = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state(),
-           "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None}
+           "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_initialized() else None}  # CPU runs: no CUDA
     for name, generator in generators.items():
         is_torch = isinstance(generator, torch.Generator)
         rng[name] = generator.get_state() if is_torch else dict(generator.bit_generator.state)
@@ -521,7 +534,7 @@ def restore(state, envs, generators):
     random.setstate(rng["python"])
     np.random.set_state(rng["numpy"])
     torch.set_rng_state(rng["torch"])
-    if rng["cuda"] is not None and torch.cuda.is_available():
+    if rng["cuda"] is not None and torch.cuda.is_initialized():  # a run on CUDA (a CPU run opens no CUDA context)
         torch.cuda.set_rng_state_all(rng["cuda"])
     for name, generator in generators.items():
         if isinstance(generator, torch.Generator):
@@ -530,16 +543,16 @@ def restore(state, envs, generators):
             generator.bit_generator.state = rng[name]
 
 
-def evaluate(agent, obs_stats, args, episodes, seed, device):
+def evaluate(agent, obs_stats, args, episodes, seed, device, stop=()):
     """Raw returns of `episodes` episodes of the mean action, on a new env of the same chain whose observation
-    normalization is frozen at `obs_stats` (mean, var, count), reset with `seed` once."""
+    normalization is frozen at `obs_stats` (mean, var, count), reset with `seed` once; fewer once `stop` is set."""
     env = make_env(args.env_id, 0, False, None, args.gamma)()
     obs_norm = normalizers([env])[0][0]
     obs_norm.update_running_mean = False
     obs_norm.obs_rms.mean, obs_norm.obs_rms.var, obs_norm.obs_rms.count = obs_stats
     returns = []
     obs, _ = env.reset(seed=seed)
-    while len(returns) < episodes:
+    while len(returns) < episodes and not stop:
         with torch.inference_mode():
             action = agent.get_dist(torch.as_tensor(obs[None], device=device)).mean[0].cpu().numpy()
         obs, _, terminated, truncated, info = env.step(action.astype(env.action_space.dtype, copy=False))
@@ -596,7 +609,7 @@ def train(args):
     checkpoint = load_file(checkpoint_file(args.resume)) if args.resume else None
     if checkpoint is not None:  # the same folder, the same step axis
         run_dir = os.path.dirname(os.path.abspath(checkpoint_file(args.resume)))
-        if checkpoint["iteration"] >= args.num_iterations:
+        if checkpoint.get("finished", checkpoint["iteration"] >= args.num_iterations):  # older files: no "finished"
             print(f"run {run_dir} is finished (global step {checkpoint['global_step']}): nothing to resume", flush=True)
             return os.path.basename(run_dir)
     else:
@@ -664,11 +677,11 @@ def train(args):
     # Checkpoints: the state between two iterations, `snapshot` taken when the agent last changed
     checkpoint_path = os.path.join(run_dir, "checkpoint.pt")
 
-    def write_checkpoint(iteration, global_step, state, at_start=False):
+    def write_checkpoint(iteration, global_step, state, at_start=False, finished=False):
         try:
             save_atomically({"args": vars(args), "iteration": iteration, "global_step": global_step,
-                             "learning_rate": lr_now, "rpo_alpha": agent.rpo_alpha, "agent": agent.state_dict(),
-                             "adam": adam, **state},
+                             "finished": finished, "learning_rate": lr_now, "rpo_alpha": agent.rpo_alpha,
+                             "agent": agent.state_dict(), "adam": adam, **state},
                             checkpoint_path)
             return iteration
         except Exception as e:
@@ -679,22 +692,29 @@ def train(args):
             return last_checkpoint
 
     stop = []  # SIGTERM / SIGINT: finish the step, write the checkpoint, exit with EXIT_INTERRUPTED
+
+    def on_signal(signum, frame):
+        if stop:  # a second one (a hung env step, say): stop now; the last checkpoint written stays as it is
+            os.write(2, f"second signal {signum}: stopping at once, the last checkpoint is kept\n".encode())
+            raise SystemExit(128 + signum)
+        stop.append(signum)
+
     handlers = {}
     if threading.current_thread() is threading.main_thread():
-        handlers = {s: signal.signal(s, lambda signum, frame: stop.append(signum))
-                    for s in (signal.SIGTERM, signal.SIGINT)}
+        handlers = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
 
     # TRY NOT TO MODIFY: start the game
     global_step, start_iteration = (checkpoint["global_step"], checkpoint["iteration"] + 1) if checkpoint else (0, 1)
-    # a resumed run starts new episodes (simulators' states are not in checkpoints), seeded by (seed, iteration)
-    resumed_seed = int(np.random.SeedSequence([args.seed, start_iteration]).generate_state(1)[0])
-    next_obs, _ = envs.reset(seed=resumed_seed if checkpoint else args.seed)
-    if checkpoint is not None:
+    if checkpoint is not None:  # before the reset: its observations are normalized with the saved statistics
         agent.load_state_dict(checkpoint["agent"])
         for name, value in checkpoint["adam"].items():
             adam[name].copy_(value)
         restore(checkpoint, envs, generators)
+        lr_now, agent.rpo_alpha = checkpoint["learning_rate"], checkpoint["rpo_alpha"]
     state = snapshot(envs, generators)
+    # a resumed run starts new episodes (simulators' states are not in checkpoints), seeded by (seed, iteration)
+    resumed_seed = int(np.random.SeedSequence([args.seed, start_iteration]).generate_state(1)[0])
+    next_obs, _ = envs.reset(seed=resumed_seed if checkpoint else args.seed)
     last_checkpoint = checkpoint["iteration"] if checkpoint else write_checkpoint(0, 0, state, at_start=True)
     start_time, start_step = time.time(), global_step
     recent_returns = deque(maxlen=10)
@@ -795,17 +815,20 @@ def train(args):
             if stop:
                 break
 
-        if not stop:
+        if not stop:  # the run's end; a signal here leaves it unfinished, and --resume does the end again
             eval_episodes = args.eval_episodes if args.eval_episodes is not None else 10 * args.save_model
             obs_stats = state["normalization"][0][0]  # env 0's observation statistics
             if args.save_model:
                 save_atomically({"args": vars(args), "obs_dim": obs_dim, "action_dim": action_dim,
                                  "agent": agent.state_dict(), "obs_rms": obs_stats}, os.path.join(run_dir, "model.pt"))
             if eval_episodes:
-                eval_returns = evaluate(agent, obs_stats, args, eval_episodes, args.seed, device)
+                eval_returns = evaluate(agent, obs_stats, args, eval_episodes, args.seed, device, stop)
+            if eval_episodes and not stop:
                 writer.add_scalar("eval/episodic_return", np.mean(eval_returns), global_step)
                 print(f"eval: mean return {np.mean(eval_returns):.3f} over {eval_episodes} episodes: "
                       f"{' '.join(f'{r:.3f}' for r in eval_returns)}", flush=True)
+            if not stop:
+                last_checkpoint = write_checkpoint(args.num_iterations, global_step, state, finished=True)
     finally:  # what was logged stays on disk, whatever ended the run
         if progress is not None:
             progress.close()

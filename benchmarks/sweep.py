@@ -11,9 +11,10 @@ Each job is one process of a script with CLI flags, exactly as a user runs it by
 
 Jobs keep a log and, when they end, a marker with their exit status and wall time, in `OUT/_jobs/`.
 A rerun of the same sweep skips the jobs whose marker says status 0 and reruns the rest; a job whose
-run folder holds a checkpoint continues from it (`--resume`) instead of starting over. Failed jobs
-are listed at the end and make the exit status 1. Ctrl-C (or SIGTERM) stops the running jobs with
-SIGTERM (the scripts then write a checkpoint) and leaves the finished ones as they are; exit 130.
+run folder holds a checkpoint continues from it (`--resume` and the flags after `--`; the checkpoint
+holds the rest) instead of starting over. Failed jobs are listed at the end and make the exit status 1.
+Ctrl-C (or SIGTERM) stops the running jobs with SIGTERM (the scripts then write a checkpoint) and
+leaves the finished ones as they are; exit 130.
 
 Backends: `local` (default) runs `--workers` jobs at once; `ray` submits the same commands as Ray
 tasks of one CPU each to the cluster at `--ray-address` (or `RAY_ADDRESS`), or to a local Ray
@@ -146,10 +147,12 @@ class Job:
         self.name = f"{self.env_id.replace('/', '-')}__{self.method.label}__{self.seed}"
 
     def command(self, out, resume=None):
-        cmd = [sys.executable, str(ROOT / self.method.script), "--env-id", self.env_id, "--seed", str(self.seed),
-               "--total-timesteps", str(self.total_timesteps), "--exp-name", self.method.exp_name,
-               "--runs-dir", str(out), *self.method.flags, *self.extra]
-        return cmd + ["--resume", str(resume)] if resume else cmd
+        script = [sys.executable, str(ROOT / self.method.script)]
+        if resume:  # the checkpoint holds the experiment's flags (the entropy sweep's --exp-name is not the one given)
+            return [*script, "--resume", str(resume), *self.extra]
+        return [*script, "--env-id", self.env_id, "--seed", str(self.seed), "--total-timesteps",
+                str(self.total_timesteps), "--exp-name", self.method.exp_name, "--runs-dir", str(out),
+                *self.method.flags, *self.extra]
 
     def run_folders(self, out):
         """This job's run folders in out (a job rerun from scratch may have left more than one)."""

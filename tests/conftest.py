@@ -46,6 +46,19 @@ def train(script, tmp_path, *flags):
     return read_scalars(run_dir)
 
 
+PENDULUM_ARGS = dict(env_id="Pendulum-v1", total_timesteps=256, num_steps=128, num_minibatches=4, update_epochs=2)
+
+
+def args_in(module, tmp_path, **fields):
+    """A script's checked Args for a run in this process, into tmp_path/runs (small Pendulum runs by default)."""
+    return module.check_args(module.Args(**{**PENDULUM_ARGS, "runs_dir": str(tmp_path / "runs"), **fields}))
+
+
+def train_in_process(module, tmp_path, **fields):
+    """A script's train() in this process, so that a test can wrap what it calls; returns the run folder."""
+    return tmp_path / "runs" / module.train(args_in(module, tmp_path, **fields))
+
+
 def metrics(scalars, tags=None):
     """Everything logged but the wall-clock figure (or only the tags in `tags`)."""
     return {t: v for t, v in scalars.items() if t != "charts/SPS" and (tags is None or t in tags)}

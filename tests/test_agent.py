@@ -127,6 +127,8 @@ def test_rollout_noise_is_a_sample_of_the_family(dist, mean_shift, var):
 def test_numpy_policy_matches_torch():
     agent, x, noise = make_agent(), torch.randn(7, OBS_DIM), torch.randn(7, ACT_DIM)
     with torch.no_grad():
+        for p in agent.parameters():  # trained-looking weights: biases and scales away from their initial values
+            p.add_(0.3 * torch.randn_like(p))
         expected = agent.get_action(x, noise).numpy()
     assert np.allclose(agent.numpy_policy()(x.numpy(), noise.numpy()), expected, atol=1e-6)
 

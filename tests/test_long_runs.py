@@ -1,6 +1,7 @@
 """Long runs: checkpoints and resume, saved models and evaluation, videos, progress, failures; every script."""
 
 import os
+import random
 import re
 import signal
 import subprocess
@@ -11,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import ONE_RUN, ROOT, SMALL, load_script, read_scalars, run_dirs, run_script
+from conftest import ONE_RUN, ROOT, SMALL, load_script, read_scalars, run_dirs, run_script, train_in_process
 
 ITERATIONS = 24
 RUN = ["--env-id", "Pendulum-v1", "--total-timesteps", str(128 * ITERATIONS), *SMALL]  # 128 steps an iteration
@@ -23,7 +24,19 @@ def start(script, cwd, *flags):
 
 
 def checkpoint_of(run_dir):
-    return torch.load(run_dir / "checkpoint.pt", weights_only=False)
+    """A run's checkpoint, read as the scripts read it: weights_only, numpy's types allowed, nothing else."""
+    return load_script("ppo_continuous.py").load_file(run_dir / "checkpoint.pt")
+
+
+def wait_for_checkpoint(run_glob, done, timeout=300):
+    """Poll until the checkpoint of the run folder matching run_glob satisfies done(checkpoint)."""
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        found = sorted(run_glob())
+        if found and done(checkpoint_of(found[0].parent)):
+            return found[0].parent
+        time.sleep(0.05)
+    raise AssertionError("no such checkpoint in time")
 
 
 def test_sigterm_then_resume(script, tmp_path):
@@ -184,3 +197,222 @@ def test_full_disk_at_start_is_one_line(full_disk, tmp_path):
     assert result.returncode != 0
     assert result.stderr.strip().startswith("error: cannot write the checkpoint"), result.stderr
     assert "free space" in result.stderr and len(result.stderr.strip().splitlines()) == 1
+
+
+def test_resume_restores_everything_before_the_first_reset(script, tmp_path, monkeypatch):
+    """Right after a resume, the agent, Adam, the normalization statistics and every generator are the
+    checkpoint's, before the envs reset: the first observation is normalized with the saved statistics."""
+    module = load_script(script)
+    make_envs = module.make_envs
+
+    def signalling_envs(args, video_dir):  # SIGTERM during the rollout of iteration 4
+        envs, calls = make_envs(args, video_dir), []
+        step = envs.step
+        envs.step = lambda a: (calls.append(1), len(calls) == 3 * 128 + 5 and signal.raise_signal(signal.SIGTERM),
+                               step(a))[-1]
+        return envs
+
+    monkeypatch.setattr(module, "make_envs", signalling_envs)
+    with pytest.raises(SystemExit) as stopped:
+        train_in_process(module, tmp_path, total_timesteps=8 * 128)
+    assert stopped.value.code == module.EXIT_INTERRUPTED
+    (run_dir,) = run_dirs(tmp_path / "runs")
+    saved = checkpoint_of(run_dir)
+    assert saved["iteration"] == 3
+
+    seen = {}
+
+    class RecordingAgent(module.Agent):
+        def __init__(self, *a, **k):
+            super().__init__(*a, **k)
+            seen["agent"] = self
+
+    def recording_adam_state(flat_params):
+        seen["adam"] = adam_state(flat_params)
+        return seen["adam"]
+
+    def recording_snapshot(envs, generators):
+        seen["generators"] = generators
+        return snapshot(envs, generators)
+
+    class Checked(Exception):
+        pass
+
+    def checking_envs(args, video_dir):
+        envs = make_envs(args, video_dir)
+        reset = envs.reset
+
+        def checked_reset(**kwargs):
+            for name, value in saved["agent"].items():
+                assert torch.equal(seen["agent"].state_dict()[name], value), name
+            for name, value in saved["adam"].items():
+                assert torch.equal(seen["adam"][name], value), name
+            for (obs_norm, reward_norm), (obs_stats, reward_stats) in zip(module.normalizers(envs.envs),
+                                                                         saved["normalization"]):
+                now = (obs_norm.obs_rms.mean, obs_norm.obs_rms.var, obs_norm.obs_rms.count, reward_norm.return_rms.mean,
+                       reward_norm.return_rms.var, reward_norm.return_rms.count, reward_norm.discounted_reward)
+                assert all(np.array_equal(a, b) for a, b in zip(now, (*obs_stats, *reward_stats)))
+            rng = saved["rng"]
+            assert random.getstate() == rng["python"] and torch.equal(torch.get_rng_state(), rng["torch"])
+            assert all(np.array_equal(a, b) for a, b in zip(np.random.get_state(), rng["numpy"]))
+            for name, generator in seen["generators"].items():  # RAD/DrAC's own
+                if isinstance(generator, torch.Generator):
+                    assert torch.equal(generator.get_state(), rng[name]), name
+                else:
+                    assert generator.bit_generator.state == rng[name], name
+            assert set(seen["generators"]) == set(rng) - {"python", "numpy", "torch", "cuda"}
+            obs, _ = reset(**kwargs)
+            (obs_norm, _), = module.normalizers(envs.envs)
+            mean, var, count = saved["normalization"][0][0]
+            raw = envs.envs[0].unwrapped._get_obs()
+            assert obs_norm.obs_rms.count == count + 1  # the saved statistics, updated with this observation
+            assert np.allclose(obs_norm.obs_rms.mean, mean + (raw - mean) / (count + 1))
+            expected = np.clip((raw - obs_norm.obs_rms.mean) / np.sqrt(obs_norm.obs_rms.var + 1e-8), -10, 10)
+            assert np.allclose(obs[0], expected, atol=1e-5)
+            raise Checked
+
+        envs.reset = checked_reset
+        return envs
+
+    adam_state, snapshot = module.adam_state, module.snapshot
+    monkeypatch.setattr(module, "Agent", RecordingAgent)
+    monkeypatch.setattr(module, "adam_state", recording_adam_state)
+    monkeypatch.setattr(module, "snapshot", recording_snapshot)
+    monkeypatch.setattr(module, "make_envs", checking_envs)
+    monkeypatch.setattr(sys, "argv", [script, "--resume", str(run_dir)])
+    with pytest.raises(Checked):
+        module.train(module.parse_args())
+
+
+def test_a_signal_at_the_end_of_a_run_leaves_the_end_to_resume(script, tmp_path):
+    """Stopped after its last iteration (here: during the final evaluation), a run is not finished: --resume
+    saves the model and evaluates, and only then is the run finished."""
+    flags = [*ONE_RUN.get(script, []), *RUN[:2], "--total-timesteps", "256", *SMALL, "--save-model",
+             "--eval-episodes", "100"]
+    proc = subprocess.Popen([sys.executable, str(ROOT / script), *flags], cwd=tmp_path, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    run_dir = wait_for_checkpoint(lambda: (tmp_path / "runs").glob("*/checkpoint.pt"), lambda c: c["iteration"] == 2)
+    proc.send_signal(signal.SIGTERM)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == load_script(script).EXIT_INTERRUPTED, stderr
+    assert "eval:" not in stdout and not checkpoint_of(run_dir)["finished"]
+
+    resumed = run_script(script, "--resume", str(run_dir), cwd=tmp_path)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert re.search(r"eval: mean return \S+ over 100 episodes", resumed.stdout)
+    assert (run_dir / "model.pt").exists() and checkpoint_of(run_dir)["finished"]
+    assert [step for step, _ in read_scalars(run_dir)["eval/episodic_return"]] == [256]
+    again = run_script(script, "--resume", str(run_dir), cwd=tmp_path)
+    assert again.returncode == 0 and "nothing to resume" in again.stdout
+
+
+HANGING_ENV = """
+import time
+
+import gymnasium as gym
+from gymnasium.envs.classic_control.pendulum import PendulumEnv
+
+
+class HangingPendulum(PendulumEnv):
+    \"\"\"Pendulum whose 300th step hangs (a stuck simulator, say), after creating the file `hanging`.\"\"\"
+
+    steps = 0
+
+    def step(self, action):
+        HangingPendulum.steps += 1
+        if HangingPendulum.steps == 300:
+            open("hanging", "w").close()
+            while True:
+                time.sleep(1)
+        return super().step(action)
+
+
+gym.register("HangingPendulum-v0", entry_point=HangingPendulum, max_episode_steps=200)
+"""
+
+
+def test_a_second_interrupt_stops_a_hung_run_at_once(script, tmp_path):
+    (tmp_path / "hanging_env.py").write_text(HANGING_ENV)
+    proc = subprocess.Popen([sys.executable, str(ROOT / script), *ONE_RUN.get(script, []), *RUN, "--env-id",
+                             "hanging_env:HangingPendulum-v0", "--checkpoint-every", "1"], cwd=tmp_path,
+                            env={**os.environ, "PYTHONPATH": str(tmp_path)}, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.time() + 120
+        while not (tmp_path / "hanging").exists() and time.time() < deadline:
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+        time.sleep(1.0)
+        assert proc.poll() is None  # the first interrupt waits for the step, which hangs
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, stderr
+    assert "second signal 2: stopping at once" in stderr
+    (run_dir,) = run_dirs(tmp_path / "runs")
+    assert checkpoint_of(run_dir)["iteration"] == 2  # the last one written, intact: 300 steps in, iteration 3 hung
+
+
+def test_entropy_sweep_resume_runs_the_coefficients_after_the_stopped_one(tmp_path):
+    script = "ppo_entropy_sweep.py"
+    proc = subprocess.Popen([sys.executable, str(ROOT / script), *RUN, "--ent-coefs", "0", "0.5", "0.01"],
+                            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    run_dir = wait_for_checkpoint(lambda: (tmp_path / "runs").glob("*_ent0.5__*/checkpoint.pt"), lambda c: True)
+    proc.send_signal(signal.SIGTERM)
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == load_script(script).EXIT_INTERRUPTED, stderr
+    assert "that --resume then runs ent_coef 0.01" in stderr
+    assert checkpoint_of(run_dir)["iteration"] < ITERATIONS
+
+    resumed = run_script(script, "--resume", str(run_dir), cwd=tmp_path)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    runs = {d.name.split("__")[1]: d for d in run_dirs(tmp_path / "runs")}
+    assert sorted(runs) == ["ppo_entropy_sweep_ent0", "ppo_entropy_sweep_ent0.01", "ppo_entropy_sweep_ent0.5"]
+    for name, folder in runs.items():
+        assert checkpoint_of(folder)["finished"], name
+        assert [s for s, _ in read_scalars(folder)["charts/learning_rate"]][-1] == 128 * ITERATIONS, name
+    again = run_script(script, "--resume", str(run_dir), cwd=tmp_path)  # finished, and so is the rest
+    assert again.returncode == 0 and again.stdout.count("nothing to resume") == 2, again.stdout
+    assert len(run_dirs(tmp_path / "runs")) == 3
+
+
+def test_cpu_runs_never_touch_cuda(tmp_path, monkeypatch):
+    """On a GPU host, a run on the CPU saves and restores no CUDA state (that would open a CUDA context)."""
+    module = load_script("ppo_continuous.py")
+
+    def touched(*args, **kwargs):
+        raise AssertionError("a CPU run touched CUDA")
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)  # as on a GPU host
+    for name in ("get_rng_state_all", "set_rng_state_all", "init", "_lazy_init"):
+        monkeypatch.setattr(torch.cuda, name, touched)
+    run_dir = train_in_process(module, tmp_path, cuda=False, checkpoint_every=1)
+    saved = checkpoint_of(run_dir)
+    assert saved["rng"]["cuda"] is None
+    saved["rng"]["cuda"] = [torch.zeros(16, dtype=torch.uint8)]  # a checkpoint of a CUDA run, resumed on the CPU
+    envs = module.make_envs(module.check_args(module.Args(env_id="Pendulum-v1")), None)
+    module.restore(saved, envs, {})
+    envs.close()
+
+
+class Payload:
+    """Unpickled, it runs a command: what a hostile model.pt can do to torch.load(weights_only=False)."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return os.system, (f"touch {self.marker}",)
+
+
+@pytest.mark.parametrize("flag", ["--eval-model", "--resume"])
+def test_a_file_that_would_run_code_is_refused(flag, tmp_path):
+    marker = tmp_path / "code_ran"
+    hostile = tmp_path / ("model.pt" if flag == "--eval-model" else "checkpoint.pt")
+    torch.save({"args": {"env_id": "Pendulum-v1"}, "agent": Payload(marker), "iteration": 0}, hostile)
+    result = run_script("rpo_continuous.py", flag, str(hostile), cwd=tmp_path)
+    assert result.returncode != 0 and not marker.exists()
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"error: refusing {hostile}: it holds more than tensors"), lines
+    assert "posix.system" in lines[0] or "os.system" in lines[0]
