@@ -24,11 +24,11 @@ def load_script(script):
     return sys.modules[name]
 
 
-def run_script(script, *flags, cwd, env=None, path=None):
+def run_script(script, *flags, cwd, env=None, path=None, timeout=600):
     """Run a script as its own process, the way a user runs it; returns the CompletedProcess."""
     full_env = {**os.environ, "PYTHONWARNINGS": "ignore", **(env or {})}
     return subprocess.run([sys.executable, str(path or ROOT / script), *flags], cwd=cwd, env=full_env,
-                          capture_output=True, text=True, timeout=600)
+                          capture_output=True, text=True, timeout=timeout)
 
 
 def run_sweep(*flags, cwd, timeout=600):
@@ -37,10 +37,10 @@ def run_sweep(*flags, cwd, timeout=600):
                           capture_output=True, text=True, timeout=timeout)
 
 
-def train(script, tmp_path, *flags):
+def train(script, tmp_path, *flags, timeout=600):
     """Run a short training in tmp_path and return the scalars of its one run."""
     tmp_path.mkdir(parents=True, exist_ok=True)
-    result = run_script(script, *ONE_RUN.get(script, []), *flags, cwd=tmp_path)
+    result = run_script(script, *ONE_RUN.get(script, []), *flags, cwd=tmp_path, timeout=timeout)
     assert result.returncode == 0, result.stderr[-3000:]
     (run_dir,) = run_dirs(tmp_path / "runs")
     return read_scalars(run_dir)

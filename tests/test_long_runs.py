@@ -141,7 +141,7 @@ def test_save_reload_and_evaluate(script, tmp_path):
     assert trained.returncode == 0, trained.stderr[-3000:]
     in_memory = re.search(r"eval: mean return (\S+) over 3 episodes: (.*)", trained.stdout).groups()
     (run_dir,) = run_dirs(tmp_path / "runs")
-    saved = torch.load(run_dir / "model.pt", weights_only=False)
+    saved = load_script("ppo_continuous.py").load_file(run_dir / "model.pt")  # weights_only: no code to run
     assert {"agent", "obs_rms", "args", "obs_dim", "action_dim"} <= set(saved)
     assert saved["obs_rms"][2] > 500  # the statistics of the run's observations, not fresh ones
     assert read_scalars(run_dir)["eval/episodic_return"][0][1] == pytest.approx(float(in_memory[0]), abs=1e-3)

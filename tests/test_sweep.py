@@ -102,17 +102,19 @@ def test_real_jobs_failure_and_rerun(tmp_path, backend):
     assert markers(out)["Pendulum-v1__ppo__1"] == status["Pendulum-v1__ppo__1"]
 
 
-def test_interrupt_keeps_finished_jobs_and_a_rerun_resumes_the_stopped_one(tmp_path):
+# the entropy sweep's runs are named by their coefficient, not by the --exp-name given: resume must not repeat it
+@pytest.mark.parametrize("method", ["rpo", "ppo_ent0.01"])
+def test_interrupt_keeps_finished_jobs_and_a_rerun_resumes_the_stopped_one(method, tmp_path):
     out = tmp_path / "runs"
     quick = ["--methods", "ppo", "--env-ids", "Pendulum-v1", "--seeds", "1", "--total-timesteps", "512",
              "--out", str(out), *TINY]
     assert run_sweep(*quick, cwd=tmp_path).returncode == 0
     steps = 256 * 100  # long enough not to end before the signal, on a busy machine too
-    long = ["--methods", "ppo", "rpo", "--env-ids", "Pendulum-v1", "--seeds", "1", "--total-timesteps", str(steps),
+    long = ["--methods", "ppo", method, "--env-ids", "Pendulum-v1", "--seeds", "1", "--total-timesteps", str(steps),
             "--out", str(out), "--workers", "1", *TINY, "--checkpoint-every", "2"]
     proc = subprocess.Popen([sys.executable, SWEEP, *long], cwd=tmp_path, stdout=subprocess.PIPE, text=True)
     deadline = time.time() + 120
-    while not list(out.glob("Pendulum-v1__rpo__1__*/checkpoint.pt")) and time.time() < deadline:
+    while not list(out.glob(f"Pendulum-v1__{method}__1__*/checkpoint.pt")) and time.time() < deadline:
         time.sleep(0.2)
     time.sleep(0.5)  # the iteration-0 checkpoint is written: the job is in its training loop
     proc.send_signal(signal.SIGINT)
@@ -121,12 +123,12 @@ def test_interrupt_keeps_finished_jobs_and_a_rerun_resumes_the_stopped_one(tmp_p
     assert "rerun the same command" in stdout
     status = markers(out)
     assert status["Pendulum-v1__ppo__1"]["status"] == 0  # finished before: untouched
-    assert status["Pendulum-v1__rpo__1"]["status"] == 75  # stopped, with its checkpoint written
-    (stopped,) = out.glob("Pendulum-v1__rpo__1__*")
+    assert status[f"Pendulum-v1__{method}__1"]["status"] == 75  # stopped, with its checkpoint written
+    (stopped,) = out.glob(f"Pendulum-v1__{method}__1__*")
 
     again = run_sweep(*long, cwd=tmp_path)
     assert again.returncode == 0, again.stdout + again.stderr
     assert "1 to run (1 resumed)" in again.stdout
-    assert list(out.glob("Pendulum-v1__rpo__1__*")) == [stopped]  # continued in its folder
+    assert list(out.glob(f"Pendulum-v1__{method}__1__*")) == [stopped]  # continued in its folder
     lr_steps = [s for s, _ in read_scalars(stopped)["charts/learning_rate"]]
     assert lr_steps == list(range(256, steps + 1, 256))
