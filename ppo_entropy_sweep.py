@@ -477,9 +477,9 @@ def load_file(path):
         text = str(e)
         if "Weights only load failed" in text:  # the file asks to build something else: its last line says what
             reason = text.split("Check the documentation")[0].strip().splitlines()[-1].split(". Please use")[0]
-            sys.exit(f"error: refusing {path}: it holds more than tensors, arrays and plain values "
-                     f"({reason.replace('WeightsUnpickler error:', '').strip().rstrip('.')}), and loading it could run code; "
-                     "give a checkpoint.pt or model.pt that these scripts wrote")
+            reason = reason.replace("WeightsUnpickler error:", "").strip().rstrip(".")
+            sys.exit(f"error: refusing {path}: it holds more than tensors, arrays and plain values ({reason}), and "
+                     "loading it could run code; give a checkpoint.pt or model.pt that these scripts wrote")
         sys.exit(f"error: cannot read {path} ({type(e).__name__}: {' '.join(text.split())}); give a checkpoint.pt, "
                  "model.pt or run folder")
 
@@ -858,22 +858,26 @@ def check_ent_coefs(args):
 
 
 def sweep_runs(args):
-    """entropy sweep: the Args of each coefficient's run, in order. A run's `ent_coefs` are its own coefficient
-    and those after it, so that `--resume` of any run goes on with the rest: each later coefficient resumes the
-    newest run of its name beside the resumed one (a finished run does nothing), or starts one."""
+    """entropy sweep: the Args of each coefficient's run, in order. With --resume: the checkpoint's run, then
+    each coefficient after its own, resuming the newest run of that name beside it (a finished run does
+    nothing) or starting one."""
     if not args.resume:
-        return [dataclasses.replace(args, ent_coef=c, ent_coefs=args.ent_coefs[i:],
-                                    exp_name=f"{args.exp_name}_ent{c:g}") for i, c in enumerate(args.ent_coefs)]
+        return [dataclasses.replace(args, ent_coef=c, exp_name=f"{args.exp_name}_ent{c:g}") for c in args.ent_coefs]
     base = args.exp_name.removesuffix(f"_ent{args.ent_coef:g}")
     runs_dir = os.path.dirname(os.path.dirname(os.path.abspath(checkpoint_file(args.resume))))
     runs = [args]
-    for i, c in enumerate(args.ent_coefs[1:], 1):
+    for c in later_coefs(args):
         name = f"{base}_ent{c:g}"
         run_name = f"{args.env_id.replace('/', '-')}__{name}__{args.seed}__*"
         earlier = sorted(glob.glob(os.path.join(glob.escape(runs_dir), run_name, "checkpoint.pt")))
         runs.append(dataclasses.replace(args, resume=earlier[-1] if earlier else None, runs_dir=runs_dir, ent_coef=c,
-                                        ent_coefs=args.ent_coefs[i:], exp_name=name))
+                                        exp_name=name))
     return runs
+
+
+def later_coefs(args):
+    """entropy sweep: the coefficients after this run's."""
+    return args.ent_coefs[args.ent_coefs.index(args.ent_coef) + 1:]
 
 
 if __name__ == "__main__":
@@ -887,9 +891,9 @@ if __name__ == "__main__":
         try:
             print(f"ent_coef {run_args.ent_coef:g}: run {train(run_args)}", flush=True)
         except SystemExit as e:  # stopped by a signal: say that its --resume also runs the coefficients after it
-            if e.code == EXIT_INTERRUPTED and len(run_args.ent_coefs) > 1:
+            if e.code == EXIT_INTERRUPTED and later_coefs(run_args):
                 print(f"entropy sweep: that --resume then runs ent_coef "
-                      f"{' '.join(f'{c:g}' for c in run_args.ent_coefs[1:])}", file=sys.stderr, flush=True)
+                      f"{' '.join(f'{c:g}' for c in later_coefs(run_args))}", file=sys.stderr, flush=True)
             raise
         except Exception as e:  # one failed coefficient must not lose the others
             print(f"error: ent_coef {run_args.ent_coef:g} failed: {type(e).__name__}: {e}", file=sys.stderr, flush=True)

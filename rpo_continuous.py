@@ -476,9 +476,9 @@ def load_file(path):
         text = str(e)
         if "Weights only load failed" in text:  # the file asks to build something else: its last line says what
             reason = text.split("Check the documentation")[0].strip().splitlines()[-1].split(". Please use")[0]
-            sys.exit(f"error: refusing {path}: it holds more than tensors, arrays and plain values "
-                     f"({reason.replace('WeightsUnpickler error:', '').strip().rstrip('.')}), and loading it could run code; "
-                     "give a checkpoint.pt or model.pt that these scripts wrote")
+            reason = reason.replace("WeightsUnpickler error:", "").strip().rstrip(".")
+            sys.exit(f"error: refusing {path}: it holds more than tensors, arrays and plain values ({reason}), and "
+                     "loading it could run code; give a checkpoint.pt or model.pt that these scripts wrote")
         sys.exit(f"error: cannot read {path} ({type(e).__name__}: {' '.join(text.split())}); give a checkpoint.pt, "
                  "model.pt or run folder")
 
