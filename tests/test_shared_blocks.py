@@ -9,11 +9,11 @@ import pytest
 from conftest import ROOT, SCRIPTS
 
 # every top-level block the five scripts share; `train` is compared below, Args in test_defaults
-SHARED = ["DISTRIBUTIONS", "check_args", "MinitaurEnv", "import_env_family", "make_env", "make_envs", "layer_init", "Agent",
-          "flatten_parameters", "clip_grad_norm", "adam_state", "adam_step", "compute_gae", "explained_variance",
-          "make_writer", "ppo_loss", "ratio_stats",
-          "EXIT_INTERRUPTED", "RESUMABLE_CHANGES", "parse_args", "checkpoint_file", "load_file", "save_atomically",
-          "normalizers", "snapshot", "restore", "evaluate", "evaluate_saved", "progress_bar", "report_progress"]
+SHARED = ["DISTRIBUTIONS", "check_args", "MinitaurEnv", "import_env_family", "make_env", "make_envs", "layer_init",
+          "Agent", "flatten_parameters", "clip_grad_norm", "adam_state", "adam_step", "compute_gae",
+          "explained_variance", "make_writer", "ppo_loss", "ratio_stats", "EXIT_INTERRUPTED", "NUMPY_GLOBALS",
+          "RESUMABLE_CHANGES", "parse_args", "checkpoint_file", "load_file", "save_atomically", "normalizers",
+          "snapshot", "restore", "evaluate", "evaluate_saved", "progress_bar", "report_progress"]
 
 
 def top_level(script):
