@@ -40,8 +40,8 @@ from torch.distributions import Gumbel, Laplace, Normal
 
 DISTRIBUTIONS = {"normal": Normal, "laplace": Laplace, "gumbel": Gumbel}
 EXIT_INTERRUPTED = 75  # the exit status of a run stopped by SIGTERM/SIGINT after its checkpoint (EX_TEMPFAIL)
-# checkpoints and models hold tensors, numpy arrays and plain values: numpy's arrays, scalars and dtypes are all
-# torch.load(weights_only=True) must build beyond its own types (anything else in a file is refused, never run)
+# what torch.load(weights_only=True) may build beyond tensors and plain values: numpy's arrays, scalars and dtypes
+# (checkpoints and models hold nothing else; a file that asks for more is refused, its code never run)
 NUMPY_GLOBALS = [np.ndarray, np.dtype, np.ndarray.__reduce__(np.zeros(1))[0], np.float64(0).__reduce__()[0],
                  *{type(np.dtype(code)) for code in np.typecodes["AllFloat"] + np.typecodes["AllInteger"] + "?"}]
 # the flags --resume lets change: they do not change the experiment

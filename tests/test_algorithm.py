@@ -127,7 +127,8 @@ def test_the_rollout_log_probabilities_are_those_of_the_acting_policy(tmp_path, 
     assert len(calls) == 2 * 2 * 4
     for first in (0, 8):  # the first minibatch of each iteration
         standardized, logratio = calls[first]
-        assert logratio.abs().max() < 1e-5
+        old_approx_kl, approx_kl, clipfrac = PPO.ratio_stats(logratio, 0.2)
+        assert logratio.abs().max() < 1e-5 and approx_kl < 1e-10 and clipfrac == 0
         assert abs(standardized.mean()) < 0.4 and 0.75 < standardized.std() < 1.25  # 128 samples: 4 std errors
     assert calls[1][1].abs().max() > 1e-4  # after one update the ratio moves: the check above can see it
 

@@ -306,6 +306,29 @@ def test_a_signal_at_the_end_of_a_run_leaves_the_end_to_resume(script, tmp_path)
     assert again.returncode == 0 and "nothing to resume" in again.stdout
 
 
+def test_a_signal_during_the_last_update_leaves_the_end_to_resume(tmp_path, monkeypatch):
+    module = load_script("ppo_continuous.py")
+    ppo_loss, calls = module.ppo_loss, []
+
+    def signalling_loss(*args):  # SIGTERM in the first minibatch of the last (second) iteration's update
+        calls.append(1)
+        if len(calls) == 2 * 4 + 1:
+            signal.raise_signal(signal.SIGTERM)
+        return ppo_loss(*args)
+
+    monkeypatch.setattr(module, "ppo_loss", signalling_loss)
+    with pytest.raises(SystemExit) as stopped:
+        train_in_process(module, tmp_path, save_model=True)
+    assert stopped.value.code == module.EXIT_INTERRUPTED
+    (run_dir,) = run_dirs(tmp_path / "runs")
+    saved = checkpoint_of(run_dir)
+    assert saved["iteration"] == 2 and not saved["finished"] and not (run_dir / "model.pt").exists()
+    resumed = run_script("ppo_continuous.py", "--resume", str(run_dir), cwd=tmp_path)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert (run_dir / "model.pt").exists() and checkpoint_of(run_dir)["finished"]
+    assert "eval: mean return" in resumed.stdout  # --save-model evaluates 10 episodes by default
+
+
 HANGING_ENV = """
 import time
 
