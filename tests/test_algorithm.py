@@ -10,7 +10,7 @@ import pytest
 import torch
 from gymnasium.envs.classic_control.pendulum import PendulumEnv
 
-from conftest import PENDULUM_ARGS, load_script, train_in_process
+from conftest import load_script, metrics, read_scalars, train_in_process
 
 PPO = load_script("ppo_continuous.py")
 
@@ -216,11 +216,21 @@ def test_rad_updates_on_the_scaled_observations(tmp_path, monkeypatch):
     """Every observation the update sees is one the env returned, times one factor in [0.6, 1.2]."""
     clean, seen = [], []
 
-    def recording_envs(args, video_dir):
+    def recording_envs(args, video_dir):  # every observation the env returns, before RAD scales it
         envs = make_envs(args, video_dir)
         reset, step = envs.reset, envs.step
-        envs.reset = lambda **k: clean.append(reset(**k)[0][0]) or (clean[-1][None], {})
-        envs.step = lambda a: (lambda r: clean.append(r[0][0]) or r)(step(a))
+
+        def recording_reset(**kwargs):
+            obs, info = reset(**kwargs)
+            clean.append(obs[0].copy())
+            return obs, info
+
+        def recording_step(actions):
+            result = step(actions)
+            clean.append(result[0][0].copy())
+            return result
+
+        envs.reset, envs.step = recording_reset, recording_step
         return envs
 
     def recording_loss(agent, mb_obs, *rest):
@@ -246,7 +256,6 @@ def test_rad_updates_on_the_scaled_observations(tmp_path, monkeypatch):
 def test_rad_and_drac_at_their_defaults_differ_from_ppo(method, tmp_path):
     runs = {name: train_in_process(module, tmp_path / name, **flags)
             for name, module, flags in (("ppo", PPO, {}), (method, RAD, {"method": method}))}
-    from conftest import metrics, read_scalars
     ppo, augmented = (metrics(read_scalars(d)) for d in runs.values())
     assert ppo["losses/policy_loss"] != augmented["losses/policy_loss"]
 

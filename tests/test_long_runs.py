@@ -208,8 +208,14 @@ def test_resume_restores_everything_before_the_first_reset(script, tmp_path, mon
     def signalling_envs(args, video_dir):  # SIGTERM during the rollout of iteration 4
         envs, calls = make_envs(args, video_dir), []
         step = envs.step
-        envs.step = lambda a: (calls.append(1), len(calls) == 3 * 128 + 5 and signal.raise_signal(signal.SIGTERM),
-                               step(a))[-1]
+
+        def signalling_step(actions):
+            calls.append(1)
+            if len(calls) == 3 * 128 + 5:
+                signal.raise_signal(signal.SIGTERM)
+            return step(actions)
+
+        envs.step = signalling_step
         return envs
 
     monkeypatch.setattr(module, "make_envs", signalling_envs)
