@@ -108,29 +108,35 @@ def test_one_update_moves_the_policy_toward_good_actions_and_the_value_toward_th
     assert (values_after > values_before).all()
 
 
-def test_the_rollout_log_probabilities_are_those_of_the_acting_policy(tmp_path, monkeypatch):
-    """PPO's first minibatch of an iteration sees the policy that acted: ratio 1. Its actions are that policy's
-    samples: standardized by its location and scale, they have mean 0 and variance 1."""
-    calls = []
+@pytest.mark.parametrize("script", ["ppo_continuous.py", "rpo_continuous.py"])
+def test_the_rollout_log_probabilities_are_those_of_the_acting_policy(script, tmp_path, monkeypatch):
+    """The first minibatch of an iteration sees the policy that acted. Its stored log-probabilities are that
+    policy's, unperturbed (RPO too: the perturbation is the update's alone), so PPO's ratio is 1; its actions
+    are that policy's samples: standardized by its location and scale, they have mean 0 and variance 1."""
+    module, calls = load_script(script), []
 
-    def recording_loss(agent, mb_obs, mb_actions, *rest):
+    def recording_loss(agent, mb_obs, mb_actions, mb_logprobs, *rest):
         with torch.no_grad():
             dist = agent.get_dist(mb_obs)
-            calls.append(((mb_actions - dist.loc) / dist.scale,))
-        loss, terms, logratio = ppo_loss(agent, mb_obs, mb_actions, *rest)
+            calls.append(((mb_actions - dist.loc) / dist.scale, mb_logprobs - dist.log_prob(mb_actions).sum(1)))
+        loss, terms, logratio = ppo_loss(agent, mb_obs, mb_actions, mb_logprobs, *rest)
         calls[-1] += (logratio,)
         return loss, terms, logratio
 
-    ppo_loss = PPO.ppo_loss
-    monkeypatch.setattr(PPO, "ppo_loss", recording_loss)
-    train_in_process(PPO, tmp_path, total_timesteps=1024, num_steps=512, num_minibatches=4, update_epochs=2)
+    ppo_loss = module.ppo_loss
+    monkeypatch.setattr(module, "ppo_loss", recording_loss)
+    train_in_process(module, tmp_path, total_timesteps=1024, num_steps=512, num_minibatches=4, update_epochs=2)
     assert len(calls) == 2 * 2 * 4
     for first in (0, 8):  # the first minibatch of each iteration
-        standardized, logratio = calls[first]
-        old_approx_kl, approx_kl, clipfrac = PPO.ratio_stats(logratio, 0.2)
-        assert logratio.abs().max() < 1e-5 and approx_kl < 1e-10 and clipfrac == 0
+        standardized, stored_minus_acting, logratio = calls[first]
+        assert stored_minus_acting.abs().max() < 1e-5
         assert abs(standardized.mean()) < 0.4 and 0.75 < standardized.std() < 1.25  # 128 samples: 4 std errors
-    assert calls[1][1].abs().max() > 1e-4  # after one update the ratio moves: the check above can see it
+        if script == "ppo_continuous.py":
+            old_approx_kl, approx_kl, clipfrac = module.ratio_stats(logratio, 0.2)
+            assert logratio.abs().max() < 1e-5 and approx_kl < 1e-10 and clipfrac == 0
+        else:  # the update's log-probabilities are perturbed
+            assert logratio.abs().max() > 1e-3
+    assert calls[1][2].abs().max() > 1e-4  # after one update the ratio moves: the checks above can see it
 
 
 def count_minibatch_steps(monkeypatch, tmp_path, **fields):
