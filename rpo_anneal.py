@@ -827,13 +827,14 @@ def train(args):
             if args.save_model:
                 save_atomically({"args": vars(args), "obs_dim": obs_dim, "action_dim": action_dim,
                                  "agent": agent.state_dict(), "obs_rms": obs_stats}, os.path.join(run_dir, "model.pt"))
+            eval_returns = []
             if eval_episodes:
                 eval_returns = evaluate(agent, obs_stats, args, eval_episodes, args.seed, device, stop)
-            if eval_episodes and not stop:
-                writer.add_scalar("eval/episodic_return", np.mean(eval_returns), global_step)
-                print(f"eval: mean return {np.mean(eval_returns):.3f} over {eval_episodes} episodes: "
-                      f"{' '.join(f'{r:.3f}' for r in eval_returns)}", flush=True)
             if not stop:
+                if eval_returns:
+                    writer.add_scalar("eval/episodic_return", np.mean(eval_returns), global_step)
+                    print(f"eval: mean return {np.mean(eval_returns):.3f} over {eval_episodes} episodes: "
+                          f"{' '.join(f'{r:.3f}' for r in eval_returns)}", flush=True)
                 last_checkpoint = write_checkpoint(args.num_iterations, global_step, state, finished=True)
     finally:  # what was logged stays on disk, whatever ended the run
         if progress is not None:
