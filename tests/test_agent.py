@@ -33,7 +33,8 @@ def test_rollout_is_not_perturbed():
         mean = agent.actor_mean(x)
         assert torch.equal(agent.get_dist(x).loc, mean)
         noise = torch.randn(64, ACT_DIM)
-        assert torch.equal(agent.get_action(x, noise), mean + agent.actor_logstd.exp() * noise)
+        action = agent.numpy_policy()(x.numpy(), noise.numpy())  # the rollout's policy
+        assert np.allclose(action, (mean + agent.actor_logstd.exp() * noise).numpy(), atol=1e-6)
         # sampling without an action: the log-probability is that of the unperturbed policy
         torch.manual_seed(3)
         action, logprob, _, _ = agent.get_action_and_value(x)
@@ -118,7 +119,7 @@ def test_rollout_noise_is_a_sample_of_the_family(dist, mean_shift, var):
     torch.manual_seed(0)
     noise = agent.dist(torch.zeros(ACT_DIM), torch.ones(ACT_DIM), validate_args=False).sample((100_000,))
     with torch.no_grad():
-        actions = agent.get_action(x.expand(100_000, OBS_DIM), noise)
+        actions = torch.from_numpy(agent.numpy_policy()(x.expand(100_000, OBS_DIM).numpy(), noise.numpy()))
         loc, scale = agent.actor_mean(x)[0], agent.actor_logstd.exp()[0]
     assert torch.allclose(actions.mean(0), loc + scale * mean_shift, atol=0.03)
     assert torch.allclose(actions.var(0), scale**2 * var, rtol=0.05)
@@ -129,7 +130,7 @@ def test_numpy_policy_matches_torch():
     with torch.no_grad():
         for p in agent.parameters():  # trained-looking weights: biases and scales away from their initial values
             p.add_(0.3 * torch.randn_like(p))
-        expected = agent.get_action(x, noise).numpy()
+        expected = (agent.actor_mean(x) + agent.actor_logstd.exp() * noise).numpy()
     assert np.allclose(agent.numpy_policy()(x.numpy(), noise.numpy()), expected, atol=1e-6)
 
 

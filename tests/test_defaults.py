@@ -41,7 +41,8 @@ def test_every_field_is_documented(script):
     lines = open(load_script(script).__file__).read().splitlines()
     for field in dataclasses.fields(load_script(script).Args):
         line = next(i for i, text in enumerate(lines) if text.strip().startswith(f"{field.name}:"))
-        assert lines[line + 1].strip().startswith('"""'), (script, field.name)
+        # tyro's help: the comment on the field's line, or a docstring under it
+        assert "  # " in lines[line] or lines[line + 1].strip().startswith('"""'), (script, field.name)
 
 
 def test_scripts_share_their_fields():

@@ -253,10 +253,10 @@ def test_resume_restores_everything_before_the_first_reset(script, tmp_path, mon
                 assert torch.equal(seen["agent"].state_dict()[name], value), name
             for name, value in saved["adam"].items():
                 assert torch.equal(seen["adam"][name], value), name
-            for (obs_norm, reward_norm), (obs_stats, reward_stats) in zip(module.normalizers(envs.envs),
-                                                                         saved["normalization"]):
-                now = (obs_norm.obs_rms.mean, obs_norm.obs_rms.var, obs_norm.obs_rms.count, reward_norm.return_rms.mean,
-                       reward_norm.return_rms.var, reward_norm.return_rms.count, reward_norm.discounted_reward)
+            live = zip(*map(envs.get_attr, ("obs_rms", "return_rms", "discounted_reward")))
+            for (obs_rms, return_rms, discounted), (obs_stats, reward_stats) in zip(live, saved["normalization"]):
+                now = (obs_rms.mean, obs_rms.var, obs_rms.count, return_rms.mean, return_rms.var, return_rms.count,
+                       discounted)
                 assert all(np.array_equal(a, b) for a, b in zip(now, (*obs_stats, *reward_stats)))
             rng = saved["rng"]
             assert random.getstate() == rng["python"] and torch.equal(torch.get_rng_state(), rng["torch"])
@@ -268,12 +268,12 @@ def test_resume_restores_everything_before_the_first_reset(script, tmp_path, mon
                     assert generator.bit_generator.state == rng[name], name
             assert set(seen["generators"]) == set(rng) - {"python", "numpy", "torch", "cuda"}
             obs, _ = reset(**kwargs)
-            (obs_norm, _), = module.normalizers(envs.envs)
+            (obs_rms,) = envs.get_attr("obs_rms")
             mean, var, count = saved["normalization"][0][0]
             raw = envs.envs[0].unwrapped._get_obs()
-            assert obs_norm.obs_rms.count == count + 1  # the saved statistics, updated with this observation
-            assert np.allclose(obs_norm.obs_rms.mean, mean + (raw - mean) / (count + 1))
-            expected = np.clip((raw - obs_norm.obs_rms.mean) / np.sqrt(obs_norm.obs_rms.var + 1e-8), -10, 10)
+            assert obs_rms.count == count + 1  # the saved statistics, updated with this observation
+            assert np.allclose(obs_rms.mean, mean + (raw - mean) / (count + 1))
+            expected = np.clip((raw - obs_rms.mean) / np.sqrt(obs_rms.var + 1e-8), -10, 10)
             assert np.allclose(obs[0], expected, atol=1e-5)
             raise Checked
 

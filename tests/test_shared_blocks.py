@@ -8,13 +8,6 @@ import pytest
 
 from conftest import ROOT, SCRIPTS
 
-# every top-level block the five scripts share; `train` is compared below, Args in test_defaults
-SHARED = ["DISTRIBUTIONS", "check_args", "MinitaurEnv", "import_env_family", "make_env", "make_envs", "layer_init",
-          "Agent", "flatten_parameters", "clip_grad_norm", "adam_state", "adam_step", "compute_gae",
-          "explained_variance", "make_writer", "ppo_loss", "ratio_stats", "EXIT_INTERRUPTED", "NUMPY_GLOBALS",
-          "RESUMABLE_CHANGES", "parse_args", "checkpoint_file", "load_file", "save_atomically", "normalizers",
-          "snapshot", "restore", "evaluate", "evaluate_saved", "progress_bar", "report_progress"]
-
 
 def top_level(script):
     """{name: syntax-tree dump} of a script's top-level definitions."""
@@ -26,6 +19,10 @@ def top_level(script):
         elif isinstance(node, ast.Assign) and isinstance(node.targets[0], ast.Name):
             blocks[node.targets[0].id] = ast.dump(node)
     return blocks
+
+
+# every top-level block of ppo_continuous.py is in all five; `train` is compared below, Args in test_defaults
+SHARED = sorted(set(top_level("ppo_continuous.py")) - {"train", "Args"})
 
 
 @pytest.mark.parametrize("name", SHARED)
@@ -72,3 +69,24 @@ def test_train_differs_only_in_marked_changes(script):
         assert any(marker in line for line in variant[j1:j2] for marker in MARKERS), variant[j1:j2]
         changed += j2 - j1
     assert changed <= 30, f"{script}: {changed} added lines in train"
+
+
+# the reading order above the banner; below it only the machinery
+ALGORITHM = ["Args", "make_env", "make_envs", "layer_init", "Agent", "compute_gae", "ppo_loss", "adam_step", "train"]
+MACHINERY = ["check_args", "parse_args", "Run", "load_file", "snapshot", "restore", "evaluate", "evaluate_saved",
+             "MinitaurEnv"]
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_the_algorithm_comes_first(script):
+    """A reader meets Args, make_env, the Agent, GAE, the loss, the update and train, in that order, then one
+    banner; whoever stops there has read all of PPO and RPO, and nothing below it is called before it is defined."""
+    text = (ROOT / script).read_text()
+    tree = ast.parse(text)
+    starts = {getattr(n, "name", None): n.lineno for n in tree.body}
+    banners = [i for i, line in enumerate(text.splitlines(), 1) if line.startswith("# ====")]
+    assert len(banners) == 2 and banners[1] - banners[0] <= 4  # one banner: a box of a few comment lines
+    order = [starts[name] for name in ALGORITHM]
+    assert order == sorted(order) and order[-1] < banners[0]
+    assert all(starts[name] > banners[1] for name in MACHINERY)
+    assert isinstance(tree.body[-1], ast.If) and "__main__" in ast.dump(tree.body[-1].test)  # the entry point last
