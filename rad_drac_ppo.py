@@ -11,8 +11,9 @@ the environment's normalization: each sample is multiplied by one scalar ~ U(aug
   every minibatch. `losses/drac_policy` and `losses/drac_value` log their means.
 Augmentation draws have their own generators, seeded from `seed`, so `--aug-low 1 --aug-high 1
 --drac-coef 0` (either method) is exactly `ppo_continuous.py`. The changes are marked `# RAD:`,
-`# DrAC:` or `# RAD/DrAC:`. The algorithm reads top to bottom down to `train`; below the banner after it is the machinery (checkpoints,
-evaluation, progress, adapters).
+`# DrAC:` or `# RAD/DrAC:`.
+The algorithm reads top to bottom down to `train`; below the banner after it is the machinery
+(checkpoints, evaluation, progress, adapters).
 
 Logged losses (`losses/*`) are means over every minibatch of the iteration, not the last
 minibatch's. `losses/entropy` is the policy's entropy summed over action dimensions.
@@ -65,8 +66,8 @@ class Args:
     target_kl: Optional[float] = None  # the target KL divergence threshold
     rpo_alpha: float = 0.0  # RPO: the mean is shifted by z ~ U(-rpo_alpha, rpo_alpha) in the update; 0 is PPO
     dist: str = "normal"  # the action distribution: normal, laplace or gumbel
-    bootstrap_truncated: bool = False  # bootstrap from the value of the final observation at a truncation (default: treat it as a termination, as the paper did)
-    method: str = "rad"  # RAD/DrAC: the augmentation: rad (augmented inputs) or drac (augmentation-invariance regularizers)
+    bootstrap_truncated: bool = False  # bootstrap from the final observation's value at a truncation (the paper: no)
+    method: str = "rad"  # RAD/DrAC: rad (augmented inputs) or drac (augmentation-invariance regularizers)
     aug_low: float = 0.6  # random amplitude scaling: the lowest factor
     aug_high: float = 1.2  # random amplitude scaling: the highest factor
     drac_coef: float = 0.1  # DrAC: the weight of the regularizers G_pi + G_v
@@ -80,13 +81,13 @@ class Args:
     wandb_project_name: str = "rpo"  # the wandb project name
     wandb_entity: Optional[str] = None  # the entity (team) of the wandb project
     capture_video: bool = False  # whether to capture videos of the agent (env 0) into the run folder's `videos/`
-    compile: bool = False  # if toggled, the whole minibatch step (loss, gradient, clipping, Adam) is one `torch.compile` graph (needs a C++ compiler; seconds to compile, then a faster update)
-    runs_dir: str = "runs"  # the folder in which the run's folder `<env>__<exp_name>__<seed>__<unix time>` is made
-    checkpoint_every: int = 10  # write the run folder's `checkpoint.pt` every this many iterations (0: only at start, end, SIGTERM/SIGINT)
-    resume: Optional[str] = None  # continue the run of this checkpoint or run folder, in its folder (experiment flags may not change)
-    save_model: bool = False  # save the trained agent, its observation-normalization statistics and args in the run folder's `model.pt`
-    eval_episodes: Optional[int] = None  # episodes evaluated at the end, mean action, frozen normalization (default 10 with --save-model, else 0)
-    eval_model: Optional[str] = None  # evaluate this saved `model.pt` for --eval-episodes (default 10) and exit; its args are the defaults
+    compile: bool = False  # the whole minibatch step as one torch.compile graph (needs a C++ compiler)
+    runs_dir: str = "runs"  # the folder of the run folders `<env>__<exp_name>__<seed>__<unix time>`
+    checkpoint_every: int = 10  # write `checkpoint.pt` every this many iterations (0: only at start, end and signal)
+    resume: Optional[str] = None  # continue the run of this checkpoint or run folder (experiment flags may not change)
+    save_model: bool = False  # save the agent, its observation normalization and args in the run folder's `model.pt`
+    eval_episodes: Optional[int] = None  # episodes of the mean action evaluated at the end (10 with --save-model)
+    eval_model: Optional[str] = None  # evaluate this saved `model.pt` for --eval-episodes (default 10) and exit
 
     # to be filled in runtime (not flags)
     batch_size: tyro.conf.Suppress[int] = 0  # the batch size (computed in runtime)
@@ -469,8 +470,9 @@ def train(args):
                                "charts/SPS": sps}.items():
                 writer.add_scalar(tag, value, global_step)
             if mb_drac:  # DrAC: the regularizers' means over the minibatches
-                for tag, value in zip(("losses/drac_policy", "losses/drac_value"), torch.stack(mb_drac).mean(0).tolist()):
-                    writer.add_scalar(tag, value, global_step)
+                drac_policy, drac_value = torch.stack(mb_drac).mean(0).tolist()
+                writer.add_scalar("losses/drac_policy", drac_policy, global_step)
+                writer.add_scalar("losses/drac_value", drac_value, global_step)
 
             state = snapshot(envs, generators)
             periodic = args.checkpoint_every and iteration % args.checkpoint_every == 0
@@ -584,20 +586,20 @@ class Run:
     states are not in checkpoints) seeded by (seed, iteration)."""
 
     def __init__(self, args):
-        self.args, self.stop, self.handlers, self.bar, self.last_checkpoint = args, [], {}, None, None
+        self.args, self.stop, self.handlers, self.bar = args, [], {}, None
         self.checkpoint = load_file(checkpoint_file(args.resume)) if args.resume else None
-        name = f"{args.env_id.replace('/', '-')}__{args.exp_name}__{args.seed}__{int(time.time())}"
-        self.dir = os.path.dirname(os.path.abspath(checkpoint_file(args.resume))) if args.resume else os.path.join(
-            args.runs_dir, name)
-        self.name, self.checkpoint_path = os.path.basename(self.dir), os.path.join(self.dir, "checkpoint.pt")
-        self.global_step, self.start_iteration, self.reset_seed = 0, 1, args.seed
-        self.video_dir = os.path.join(self.dir, "videos", "")
-        if self.checkpoint is not None:
+        if self.checkpoint is None:
+            name = f"{args.env_id.replace('/', '-')}__{args.exp_name}__{args.seed}__{int(time.time())}"
+            self.dir, self.last_checkpoint, self.global_step, videos = os.path.join(args.runs_dir, name), None, 0, ""
+            self.reset_seed = args.seed
+        else:
+            self.dir = os.path.dirname(os.path.abspath(checkpoint_file(args.resume)))
             self.last_checkpoint, self.global_step = self.checkpoint["iteration"], self.checkpoint["global_step"]
-            self.start_iteration = self.last_checkpoint + 1
-            self.reset_seed = int(np.random.SeedSequence([args.seed, self.start_iteration]).generate_state(1)[0])
-            self.video_dir = os.path.join(self.dir, "videos", f"from_step_{self.global_step}")
-        # a file from before "finished" existed is finished at its last iteration
+            self.reset_seed = int(np.random.SeedSequence([args.seed, self.last_checkpoint + 1]).generate_state(1)[0])
+            videos = f"from_step_{self.global_step}"
+        self.name, self.checkpoint_path = os.path.basename(self.dir), os.path.join(self.dir, "checkpoint.pt")
+        self.start_iteration, self.video_dir = (self.last_checkpoint or 0) + 1, os.path.join(self.dir, "videos", videos)
+        # a checkpoint from before "finished" existed is finished at its last iteration
         self.finished = self.checkpoint is not None and self.checkpoint.get("finished", self.start_iteration >
                                                                             args.num_iterations)
         if self.finished:
@@ -684,8 +686,8 @@ class Run:
             save_atomically({"args": vars(args), "obs_dim": agent.actor_mean[0].in_features, "action_dim":
                              agent.actor_logstd.shape[1], "agent": agent.state_dict(), "obs_rms": obs_stats},
                             os.path.join(self.dir, "model.pt"))
-        returns = evaluate(agent, obs_stats, args, episodes, args.seed, agent.actor_logstd.device, self.stop) if (
-            episodes) else []
+        device = agent.actor_logstd.device
+        returns = evaluate(agent, obs_stats, args, episodes, args.seed, device, self.stop) if episodes else []
         if not self.stop:
             if returns:
                 self.writer.add_scalar("eval/episodic_return", np.mean(returns), global_step)
@@ -821,8 +823,8 @@ def evaluate_saved(args):
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
     agent = Agent(saved["obs_dim"], saved["action_dim"], args.dist, args.rpo_alpha).to(device)
     agent.load_state_dict(saved["agent"])
-    with exit_on((gym.error.Error, RuntimeError, ValueError),
-                 lambda e: f"cannot evaluate {args.eval_model} on {args.env_id} ({e}); is it the env it was trained on?"):
+    with exit_on((gym.error.Error, RuntimeError, ValueError), lambda e: f"cannot evaluate {args.eval_model} on "
+                 f"{args.env_id} ({e}); is it the env it was trained on?"):
         returns = evaluate(agent, saved["obs_rms"], args, args.eval_episodes or 10, args.seed, device)
     print(f"eval {args.eval_model} on {args.env_id}, seed {args.seed}: mean return {np.mean(returns):.3f} "
           f"over {len(returns)} episodes: {' '.join(f'{r:.3f}' for r in returns)}", flush=True)
