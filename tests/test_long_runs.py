@@ -111,7 +111,12 @@ def test_failed_checkpoint_write_is_reported_and_training_goes_on(tmp_path):
     while not list((tmp_path / "runs").glob("*/checkpoint.pt")) and time.time() < deadline:
         time.sleep(0.05)
     (run_dir,) = run_dirs(tmp_path / "runs")
-    (run_dir / "checkpoint.pt.tmp").mkdir()  # the next writes cannot open their temporary file
+    while True:  # the next writes cannot open their temporary file (which exists only while one is written)
+        try:
+            (run_dir / "checkpoint.pt.tmp").mkdir()
+            break
+        except FileExistsError:
+            time.sleep(0.001)
     stdout, stderr = proc.communicate(timeout=300)
     assert proc.returncode == 0, stderr
     assert "warning: checkpoint of iteration" in stderr and "training goes on" in stderr
