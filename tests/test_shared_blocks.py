@@ -90,3 +90,7 @@ def test_the_algorithm_comes_first(script):
     assert order == sorted(order) and order[-1] < banners[0]
     assert all(starts[name] > banners[1] for name in MACHINERY)
     assert isinstance(tree.body[-1], ast.If) and "__main__" in ast.dump(tree.body[-1].test)  # the entry point last
+    # RPO's one line is marked where it is: the perturbation in Agent.get_dist
+    agent = ast.get_source_segment(text, next(n for n in tree.body if getattr(n, "name", None) == "Agent"))
+    perturb = [line for line in agent.splitlines() if "# RPO: perturb the mean in the update" in line]
+    assert len(perturb) == 1 and "rpo_alpha > 0" in perturb[0]
