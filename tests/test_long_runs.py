@@ -8,6 +8,7 @@ import subprocess
 import sys
 import time
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
@@ -204,6 +205,13 @@ def test_full_disk_at_start_is_one_line(full_disk, tmp_path):
     assert "free space" in result.stderr and len(result.stderr.strip().splitlines()) == 1
 
 
+def wrapper(env, kind):
+    """The wrapper of type `kind` in env's chain."""
+    while not isinstance(env, kind):
+        env = env.env
+    return env
+
+
 def test_resume_restores_everything_before_the_first_reset(script, tmp_path, monkeypatch):
     """Right after a resume, the agent, Adam, the normalization statistics and every generator are the
     checkpoint's, before the envs reset: the first observation is normalized with the saved statistics."""
@@ -258,10 +266,12 @@ def test_resume_restores_everything_before_the_first_reset(script, tmp_path, mon
                 assert torch.equal(seen["agent"].state_dict()[name], value), name
             for name, value in saved["adam"].items():
                 assert torch.equal(seen["adam"][name], value), name
-            live = zip(*map(envs.get_attr, ("obs_rms", "return_rms", "discounted_reward")))
-            for (obs_rms, return_rms, discounted), (obs_stats, reward_stats) in zip(live, saved["normalization"]):
-                now = (obs_rms.mean, obs_rms.var, obs_rms.count, return_rms.mean, return_rms.var, return_rms.count,
-                       discounted)
+            for env, (obs_stats, reward_stats) in zip(envs.envs, saved["normalization"]):
+                # read from the wrappers that normalize, found by type: not through the path restore writes by
+                obs_rms = wrapper(env, gym.wrappers.NormalizeObservation).obs_rms
+                reward_norm = wrapper(env, gym.wrappers.NormalizeReward)
+                now = (obs_rms.mean, obs_rms.var, obs_rms.count, reward_norm.return_rms.mean, reward_norm.return_rms.var,
+                       reward_norm.return_rms.count, reward_norm.discounted_reward)
                 assert all(np.array_equal(a, b) for a, b in zip(now, (*obs_stats, *reward_stats)))
             rng = saved["rng"]
             assert random.getstate() == rng["python"] and torch.equal(torch.get_rng_state(), rng["torch"])
@@ -273,7 +283,7 @@ def test_resume_restores_everything_before_the_first_reset(script, tmp_path, mon
                     assert generator.bit_generator.state == rng[name], name
             assert set(seen["generators"]) == set(rng) - {"python", "numpy", "torch", "cuda"}
             obs, _ = reset(**kwargs)
-            (obs_rms,) = envs.get_attr("obs_rms")
+            obs_rms = wrapper(envs.envs[0], gym.wrappers.NormalizeObservation).obs_rms
             mean, var, count = saved["normalization"][0][0]
             raw = envs.envs[0].unwrapped._get_obs()
             assert obs_rms.count == count + 1  # the saved statistics, updated with this observation
