@@ -81,7 +81,7 @@ class Args:
     wandb_project_name: str = "rpo"  # the wandb project name
     wandb_entity: Optional[str] = None  # the entity (team) of the wandb project
     capture_video: bool = False  # whether to capture videos of the agent (env 0) into the run folder's `videos/`
-    compile: bool = False  # the whole minibatch step as one torch.compile graph (needs a C++ compiler)
+    compile: bool = True  # the minibatch step as one torch.compile graph (eager, saying why, if it cannot compile)
     runs_dir: str = "runs"  # the folder of the run folders `<env>__<exp_name>__<seed>__<unix time>`
     checkpoint_every: int = 10  # write `checkpoint.pt` every this many iterations (0: only at start, end and signal)
     resume: Optional[str] = None  # continue the run of this checkpoint or run folder (experiment flags may not change)
@@ -110,12 +110,28 @@ def make_env(env_id, idx, capture_video, video_dir, gamma):
         env = gym.wrappers.RecordEpisodeStatistics(env)  # before any reward change: raw returns
         env = gym.wrappers.ClipAction(env)
         env = gym.wrappers.NormalizeObservation(env)  # also casts observations to float32
+        env.obs_rms = RunningMeanStd(env.obs_rms.mean.shape, env.obs_rms.mean.dtype)  # the same statistics, faster
         env = gym.wrappers.TransformObservation(env, lambda obs: np.clip(obs, -10, 10), env.observation_space)
         env = gym.wrappers.NormalizeReward(env, gamma=gamma)
+        env.return_rms = RunningMeanStd(env.return_rms.mean.shape, env.return_rms.mean.dtype)
         env = gym.wrappers.TransformReward(env, lambda reward: np.clip(reward, -10, 10))
         return env
 
     return thunk
+
+
+class RunningMeanStd(gym.wrappers.utils.RunningMeanStd):
+    """gymnasium's running mean and variance, whose update by one sample (each env step's) skips np.mean and
+    np.var, a third of the wrapper chain's time, with the same numbers: numpy computes one sample's mean as x / 1
+    and its variance as (x - x) ** 2 / 1."""
+
+    def __init__(self, shape, dtype):
+        super().__init__(shape=shape, dtype=dtype)
+
+    def update(self, x):
+        if len(x) != 1 or x.dtype.kind != "f":
+            return super().update(x)
+        self.update_from_moments(x[0], np.square(x[0] - x[0]), 1)
 
 
 def make_envs(args, video_dir):
@@ -124,9 +140,10 @@ def make_envs(args, video_dir):
     try:
         # SAME_STEP autoreset: every step returned is a real transition; the final observation of an
         # episode is in infos["final_obs"] (the default NEXT_STEP mode inserts a reset step instead).
+        # copy=False: no deepcopy of each step's observations, as the rollout copies them into its storage
         return gym.vector.SyncVectorEnv(
             [make_env(args.env_id, i, args.capture_video, video_dir, args.gamma) for i in range(args.num_envs)],
-            autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+            autoreset_mode=gym.vector.AutoresetMode.SAME_STEP, copy=False)
     except gym.error.DependencyNotInstalled as e:
         sys.exit(f"error: {args.env_id}: {e}".replace("\n", " "))
     except gym.error.Error as e:
@@ -257,22 +274,26 @@ def explained_variance(y_pred, y_true):
     return np.nan if var_y == 0 else 1 - np.var(y_true - y_pred) / var_y
 
 
-def random_amplitude_scaling(obs, low, high, generator):
-    """RAD/DrAC: each sample (row) of obs times one factor ~ U(low, high); numpy's Generator for an array,
-    a torch.Generator for a tensor."""
-    if isinstance(obs, np.ndarray):
-        return obs * generator.uniform(low, high, size=(obs.shape[0], 1)).astype(obs.dtype)
-    return obs * torch.empty(obs.shape[0], 1, device=obs.device).uniform_(low, high, generator=generator)
+def random_amplitude_scaling(obs, low, high, rng):
+    """RAD: each sample (row) of obs times one factor ~ U(low, high), drawn by numpy's Generator `rng`."""
+    return obs * rng.uniform(low, high, size=(obs.shape[0], 1)).astype(obs.dtype)
 
 
-def drac_losses(agent, obs, low, high, generator):
-    """DrAC: (G_pi, G_v) of a minibatch of clean observations, the augmentation redrawn."""
-    aug_obs = random_amplitude_scaling(obs, low, high, generator)
+def drac_draws(num_samples, action_dim, low, high, generator):
+    """DrAC: a minibatch's augmentation factors ~ U(low, high), one per sample, and the uniforms that sample a',
+    from the augmentation's torch.Generator, drawn before the update step (a compiled graph takes no generator)."""
+    device = generator.device
+    factors = torch.empty(num_samples, 1, device=device).uniform_(low, high, generator=generator)
+    return factors, torch.rand(num_samples, action_dim, device=device, generator=generator)
+
+
+def drac_losses(agent, obs, factors, u):
+    """DrAC: (G_pi, G_v) of a minibatch of clean observations, augmented by `factors`, a' sampled from `u`."""
+    aug_obs = obs * factors
     with torch.no_grad():  # a' ~ pi(. | s) and V(s) are targets: no gradient through them
         clean = agent.get_dist(obs)
-        u = torch.rand(clean.loc.shape, device=obs.device, generator=generator)
         eps = torch.finfo(u.dtype).eps  # keep the quantile finite
-        action = clean.icdf(u.clamp_(eps, 1 - eps))  # a sample from the augmentation's own generator
+        action = clean.icdf(u.clamp(eps, 1 - eps))  # a sample from the augmentation's own generator
         value = agent.get_value(obs)
     g_pi = -agent.get_dist(aug_obs).log_prob(action).sum(1).mean()
     g_v = 0.5 * ((value - agent.get_value(aug_obs)) ** 2).mean()
@@ -280,7 +301,7 @@ def drac_losses(agent, obs, low, high, generator):
 
 
 # The update step: what loss.backward(), clip_grad_norm_ and torch.optim.Adam do, up to float rounding, written out on
-# one flat parameter tensor: elementwise work on one tensor instead of one per layer, and one graph for --compile.
+# one flat parameter tensor: elementwise work on one tensor instead of one per layer, and one graph to compile.
 def flatten_parameters(module):
     """Move every parameter into one contiguous tensor, returned; the parameters become views into it."""
     params = list(module.parameters())
@@ -338,21 +359,20 @@ def train(args):
     adam = adam_state(flat_params)
     lr_now = args.learning_rate
 
-    mb_drac = []  # DrAC: the regularizers of this iteration's minibatches, appended by update_step
     def update_step(minibatch, lr):
         """One minibatch: the PPO loss's gradient, its norm clipped, an Adam step; returns loss terms and log-ratios."""
+        minibatch, drac_inputs = minibatch[:6], minibatch[6:]  # DrAC: its draws follow the minibatch
         loss, losses, logratio = ppo_loss(agent, *minibatch, args)
-        if args.method == "drac":  # DrAC: the augmentation-invariance regularizers
-            g_pi, g_v = drac_losses(agent, minibatch[0], args.aug_low, args.aug_high, aug_generator)
+        if drac_inputs:  # DrAC: the augmentation-invariance regularizers
+            g_pi, g_v = drac_losses(agent, minibatch[0], *drac_inputs)
             loss = loss + args.drac_coef * (g_pi + g_v)
-            mb_drac.append(torch.stack([g_pi, g_v]).detach())
+            losses = torch.cat([losses, torch.stack([g_pi, g_v]).detach()])  # logged after PPO's terms
         grad = torch.cat([g.view(-1) for g in torch.autograd.grad(loss, params)])
         with torch.no_grad():
             adam_step(flat_params, clip_grad_norm(grad, args.max_grad_norm), adam, lr)
         return losses, logratio
 
-    if args.compile:  # the whole minibatch step as one compiled graph
-        update_step = compile_step(update_step)
+    update_step = compile_step(update_step, args.compile)  # one compiled graph, or eager: a line says which
     noise_dist = agent.dist(torch.zeros(action_dim, device=device), torch.ones(action_dim, device=device),
                             validate_args=False)
     generators = {}  # random-number generators of the script's own, for the checkpoints
@@ -436,20 +456,26 @@ def train(args):
 
             # Optimizing the policy and value network
             mb_losses, mb_logratios = [], []
-            mb_drac.clear()  # DrAC: the regularizers of each minibatch
+            lr = torch.tensor(lr_now, dtype=torch.float64, device=device)  # a tensor: one graph for every rate
             for epoch in range(args.update_epochs):
                 # one gather per epoch; the minibatches are then contiguous slices
                 b_inds = torch.randperm(args.batch_size, device=device)
                 batch = [t[b_inds] for t in (b_obs, b_actions, b_logprobs, b_advantages, b_returns, b_values)]
                 for start in range(0, args.batch_size, args.minibatch_size):
                     minibatch = [t[start:start + args.minibatch_size] for t in batch]
-                    losses, logratio = update_step(minibatch, lr_now)
+                    if args.method == "drac":  # DrAC: this minibatch's draws, from its generator, as step inputs
+                        minibatch += drac_draws(args.minibatch_size, action_dim, args.aug_low, args.aug_high,
+                                                aug_generator)
+                    losses, logratio = update_step(minibatch, lr)
                     mb_losses.append(losses)
                     mb_logratios.append(logratio)
                 # CleanRL's early stop: the last minibatch's approx_kl
                 if args.target_kl is not None and ratio_stats(logratio, args.clip_coef)[1] > args.target_kl:
                     break
 
+            if args.method == "drac":  # DrAC: its regularizers' means; they follow PPO's three terms
+                drac_means = torch.stack([losses[3:] for losses in mb_losses]).mean(0).tolist()
+                mb_losses = [losses[:3] for losses in mb_losses]
             # the iteration's means over its minibatches, and whether the parameters are finite, with one host sync
             value_loss, policy_loss, entropy, finite_params = torch.cat(
                 [torch.stack(mb_losses).mean(0), flat_params.isfinite().all().view(1)]).tolist()
@@ -469,10 +495,9 @@ def train(args):
                                "losses/explained_variance": explained_variance(values, returns),
                                "charts/SPS": sps}.items():
                 writer.add_scalar(tag, value, global_step)
-            if mb_drac:  # DrAC: the regularizers' means over the minibatches
-                drac_policy, drac_value = torch.stack(mb_drac).mean(0).tolist()
-                writer.add_scalar("losses/drac_policy", drac_policy, global_step)
-                writer.add_scalar("losses/drac_value", drac_value, global_step)
+            if args.method == "drac":  # DrAC: the regularizers' means over the minibatches
+                writer.add_scalar("losses/drac_policy", drac_means[0], global_step)
+                writer.add_scalar("losses/drac_value", drac_means[1], global_step)
 
             state = snapshot(envs, generators)
             periodic = args.checkpoint_every and iteration % args.checkpoint_every == 0
@@ -521,9 +546,6 @@ def check_args(args):
         sys.exit(f"error: unknown --dist {args.dist!r}; choose one of {', '.join(DISTRIBUTIONS)}")
     if args.rpo_alpha < 0:
         sys.exit(f"error: --rpo-alpha must be >= 0 (got {args.rpo_alpha}); 0 is PPO, the paper's default is 0.5")
-    if args.compile and not (os.environ.get("CXX") or any(map(shutil.which, ("g++", "clang++", "c++", "cl")))):
-        sys.exit("error: --compile needs a C++ compiler (torch.compile builds C++ on the CPU): install g++ or "
-                 "clang++ (or name one in CXX), or drop --compile")
     for name in ("num_envs", "num_steps", "num_minibatches", "update_epochs", "total_timesteps"):
         if getattr(args, name) < 1:
             sys.exit(f"error: --{name.replace('_', '-')} must be >= 1 (got {getattr(args, name)})")
@@ -570,14 +592,45 @@ def parse_args():
     return check_args(args)
 
 
-def compile_step(update_step):
-    """`update_step` as one torch.compile graph: loss, gradient, clipping and Adam."""
+def compile_step(update_step, enabled):
+    """The minibatch step to run, said in one line: `update_step` (loss, gradient, clipping, Adam) as one
+    torch.compile graph, compiled at its first call, or eager: with --no-compile, without a C++ compiler (inductor
+    builds C++ on the CPU), or when compiling fails; that first call then runs eager. Compiled graphs are kept in
+    inductor's cache (TORCHINDUCTOR_CACHE_DIR), so the next run of the same shapes loads them."""
+    if not enabled:
+        print("update step: eager (--no-compile)", flush=True)
+        return update_step
+    if not (os.environ.get("CXX") or any(map(shutil.which, ("g++", "clang++", "c++")))):
+        print("update step: eager, as torch.compile needs a C++ compiler: install g++ or clang++ (or name one in "
+              "CXX), or pass --no-compile", flush=True)
+        return update_step
     torch._dynamo.reset()  # this run's closure replaces an earlier run's (the entropy sweep runs several)
     if hasattr(torch._dynamo.config, "trace_autograd_ops"):  # newer torch: autograd.grad inside the graph
         torch._dynamo.config.trace_autograd_ops = True
-    torch._dynamo.config.specialize_float = False  # floats (lr, an annealed rpo_alpha) as inputs: no recompile
+    torch._dynamo.config.specialize_float = False  # floats (an annealed rpo_alpha) as inputs: no recompile
     torch._inductor.config.fallback_random = True  # RPO's z from torch's own generator, as in eager
-    return torch.compile(update_step)
+    compiled = torch.compile(update_step, fullgraph=True)  # fullgraph: a failed compile has run none of the step
+    from torch._dynamo.utils import counters
+    from torch._inductor.runtime.runtime_utils import cache_dir
+
+    def first_call(*inputs):
+        nonlocal step
+        start, hits = time.time(), counters["inductor"]["fxgraph_cache_hit"]
+        try:
+            result = compiled(*inputs)
+        except Exception as e:
+            print(f"update step: eager, as compiling failed ({type(e).__name__}: {str(e).strip().splitlines()[0]})",
+                  flush=True)
+            step = update_step
+            return update_step(*inputs)
+        cached = "loaded from" if counters["inductor"]["fxgraph_cache_hit"] > hits else "saved in"
+        print(f"update step: compiled in {time.time() - start:.1f} s ({cached} the cache {cache_dir()}; "
+              "--no-compile runs eager)", flush=True)
+        step = compiled
+        return result
+
+    step = first_call
+    return lambda *inputs: step(*inputs)
 
 
 class Run:

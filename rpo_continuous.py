@@ -73,7 +73,7 @@ class Args:
     wandb_project_name: str = "rpo"  # the wandb project name
     wandb_entity: Optional[str] = None  # the entity (team) of the wandb project
     capture_video: bool = False  # whether to capture videos of the agent (env 0) into the run folder's `videos/`
-    compile: bool = False  # the whole minibatch step as one torch.compile graph (needs a C++ compiler)
+    compile: bool = True  # the minibatch step as one torch.compile graph (eager, saying why, if it cannot compile)
     runs_dir: str = "runs"  # the folder of the run folders `<env>__<exp_name>__<seed>__<unix time>`
     checkpoint_every: int = 10  # write `checkpoint.pt` every this many iterations (0: only at start, end and signal)
     resume: Optional[str] = None  # continue the run of this checkpoint or run folder (experiment flags may not change)
@@ -102,12 +102,28 @@ def make_env(env_id, idx, capture_video, video_dir, gamma):
         env = gym.wrappers.RecordEpisodeStatistics(env)  # before any reward change: raw returns
         env = gym.wrappers.ClipAction(env)
         env = gym.wrappers.NormalizeObservation(env)  # also casts observations to float32
+        env.obs_rms = RunningMeanStd(env.obs_rms.mean.shape, env.obs_rms.mean.dtype)  # the same statistics, faster
         env = gym.wrappers.TransformObservation(env, lambda obs: np.clip(obs, -10, 10), env.observation_space)
         env = gym.wrappers.NormalizeReward(env, gamma=gamma)
+        env.return_rms = RunningMeanStd(env.return_rms.mean.shape, env.return_rms.mean.dtype)
         env = gym.wrappers.TransformReward(env, lambda reward: np.clip(reward, -10, 10))
         return env
 
     return thunk
+
+
+class RunningMeanStd(gym.wrappers.utils.RunningMeanStd):
+    """gymnasium's running mean and variance, whose update by one sample (each env step's) skips np.mean and
+    np.var, a third of the wrapper chain's time, with the same numbers: numpy computes one sample's mean as x / 1
+    and its variance as (x - x) ** 2 / 1."""
+
+    def __init__(self, shape, dtype):
+        super().__init__(shape=shape, dtype=dtype)
+
+    def update(self, x):
+        if len(x) != 1 or x.dtype.kind != "f":
+            return super().update(x)
+        self.update_from_moments(x[0], np.square(x[0] - x[0]), 1)
 
 
 def make_envs(args, video_dir):
@@ -116,9 +132,10 @@ def make_envs(args, video_dir):
     try:
         # SAME_STEP autoreset: every step returned is a real transition; the final observation of an
         # episode is in infos["final_obs"] (the default NEXT_STEP mode inserts a reset step instead).
+        # copy=False: no deepcopy of each step's observations, as the rollout copies them into its storage
         return gym.vector.SyncVectorEnv(
             [make_env(args.env_id, i, args.capture_video, video_dir, args.gamma) for i in range(args.num_envs)],
-            autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+            autoreset_mode=gym.vector.AutoresetMode.SAME_STEP, copy=False)
     except gym.error.DependencyNotInstalled as e:
         sys.exit(f"error: {args.env_id}: {e}".replace("\n", " "))
     except gym.error.Error as e:
@@ -250,7 +267,7 @@ def explained_variance(y_pred, y_true):
 
 
 # The update step: what loss.backward(), clip_grad_norm_ and torch.optim.Adam do, up to float rounding, written out on
-# one flat parameter tensor: elementwise work on one tensor instead of one per layer, and one graph for --compile.
+# one flat parameter tensor: elementwise work on one tensor instead of one per layer, and one graph to compile.
 def flatten_parameters(module):
     """Move every parameter into one contiguous tensor, returned; the parameters become views into it."""
     params = list(module.parameters())
@@ -316,8 +333,7 @@ def train(args):
             adam_step(flat_params, clip_grad_norm(grad, args.max_grad_norm), adam, lr)
         return losses, logratio
 
-    if args.compile:  # the whole minibatch step as one compiled graph
-        update_step = compile_step(update_step)
+    update_step = compile_step(update_step, args.compile)  # one compiled graph, or eager: a line says which
     noise_dist = agent.dist(torch.zeros(action_dim, device=device), torch.ones(action_dim, device=device),
                             validate_args=False)
     generators = {}  # random-number generators of the script's own, for the checkpoints
@@ -391,13 +407,14 @@ def train(args):
 
             # Optimizing the policy and value network
             mb_losses, mb_logratios = [], []
+            lr = torch.tensor(lr_now, dtype=torch.float64, device=device)  # a tensor: one graph for every rate
             for epoch in range(args.update_epochs):
                 # one gather per epoch; the minibatches are then contiguous slices
                 b_inds = torch.randperm(args.batch_size, device=device)
                 batch = [t[b_inds] for t in (b_obs, b_actions, b_logprobs, b_advantages, b_returns, b_values)]
                 for start in range(0, args.batch_size, args.minibatch_size):
                     minibatch = [t[start:start + args.minibatch_size] for t in batch]
-                    losses, logratio = update_step(minibatch, lr_now)
+                    losses, logratio = update_step(minibatch, lr)
                     mb_losses.append(losses)
                     mb_logratios.append(logratio)
                 # CleanRL's early stop: the last minibatch's approx_kl
@@ -471,9 +488,6 @@ def check_args(args):
         sys.exit(f"error: unknown --dist {args.dist!r}; choose one of {', '.join(DISTRIBUTIONS)}")
     if args.rpo_alpha < 0:
         sys.exit(f"error: --rpo-alpha must be >= 0 (got {args.rpo_alpha}); 0 is PPO, the paper's default is 0.5")
-    if args.compile and not (os.environ.get("CXX") or any(map(shutil.which, ("g++", "clang++", "c++", "cl")))):
-        sys.exit("error: --compile needs a C++ compiler (torch.compile builds C++ on the CPU): install g++ or "
-                 "clang++ (or name one in CXX), or drop --compile")
     for name in ("num_envs", "num_steps", "num_minibatches", "update_epochs", "total_timesteps"):
         if getattr(args, name) < 1:
             sys.exit(f"error: --{name.replace('_', '-')} must be >= 1 (got {getattr(args, name)})")
@@ -508,14 +522,45 @@ def parse_args():
     return check_args(args)
 
 
-def compile_step(update_step):
-    """`update_step` as one torch.compile graph: loss, gradient, clipping and Adam."""
+def compile_step(update_step, enabled):
+    """The minibatch step to run, said in one line: `update_step` (loss, gradient, clipping, Adam) as one
+    torch.compile graph, compiled at its first call, or eager: with --no-compile, without a C++ compiler (inductor
+    builds C++ on the CPU), or when compiling fails; that first call then runs eager. Compiled graphs are kept in
+    inductor's cache (TORCHINDUCTOR_CACHE_DIR), so the next run of the same shapes loads them."""
+    if not enabled:
+        print("update step: eager (--no-compile)", flush=True)
+        return update_step
+    if not (os.environ.get("CXX") or any(map(shutil.which, ("g++", "clang++", "c++")))):
+        print("update step: eager, as torch.compile needs a C++ compiler: install g++ or clang++ (or name one in "
+              "CXX), or pass --no-compile", flush=True)
+        return update_step
     torch._dynamo.reset()  # this run's closure replaces an earlier run's (the entropy sweep runs several)
     if hasattr(torch._dynamo.config, "trace_autograd_ops"):  # newer torch: autograd.grad inside the graph
         torch._dynamo.config.trace_autograd_ops = True
-    torch._dynamo.config.specialize_float = False  # floats (lr, an annealed rpo_alpha) as inputs: no recompile
+    torch._dynamo.config.specialize_float = False  # floats (an annealed rpo_alpha) as inputs: no recompile
     torch._inductor.config.fallback_random = True  # RPO's z from torch's own generator, as in eager
-    return torch.compile(update_step)
+    compiled = torch.compile(update_step, fullgraph=True)  # fullgraph: a failed compile has run none of the step
+    from torch._dynamo.utils import counters
+    from torch._inductor.runtime.runtime_utils import cache_dir
+
+    def first_call(*inputs):
+        nonlocal step
+        start, hits = time.time(), counters["inductor"]["fxgraph_cache_hit"]
+        try:
+            result = compiled(*inputs)
+        except Exception as e:
+            print(f"update step: eager, as compiling failed ({type(e).__name__}: {str(e).strip().splitlines()[0]})",
+                  flush=True)
+            step = update_step
+            return update_step(*inputs)
+        cached = "loaded from" if counters["inductor"]["fxgraph_cache_hit"] > hits else "saved in"
+        print(f"update step: compiled in {time.time() - start:.1f} s ({cached} the cache {cache_dir()}; "
+              "--no-compile runs eager)", flush=True)
+        step = compiled
+        return result
+
+    step = first_call
+    return lambda *inputs: step(*inputs)
 
 
 class Run:

@@ -1,19 +1,27 @@
-"""Training steps/s of each script against the environment alone, on the same machine at the same time.
+"""Training steps/s of each script against its environment, on the same machine at the same time.
 
-    python benchmarks/throughput.py --env-id HalfCheetah-v4 --steps 40960
+    python benchmarks/throughput.py --env-id HalfCheetah-v4 --steps 40960 --repeats 2
+    python benchmarks/throughput.py --env-id HalfCheetah-v4 --steps 40960 --baseline-rev de0c511
 
-The environment is stepped with random actions through the scripts' own wrapper chain
-(`make_envs` of ppo_continuous.py: the same vector env, wrappers and autoreset) right before and
-right after each training run, and that run's ratio is its training steps/s over the mean of the two:
-a shared machine whose speed drifts from minute to minute moves both alike. Each script trains for
-`--steps` steps at its defaults (1 env, 2048 steps, 32 minibatches, 10 epochs) as its own process,
-exactly as a user runs it. Its steps/s is the steady state: steps over wall time from the end of the
-first iteration to the end of the last (read from the run's TensorBoard events), so start-up and
-`--compile`'s compilation are left out; its own last `charts/SPS` (first iteration included) is
-shown beside it. With `--repeats R` every script runs R times, interleaved; the table gives medians
-and the range of the ratio."""
+Each script trains for `--steps` steps at its defaults (1 env, 2048 steps, 32 minibatches, 10 epochs:
+compiled, unless `--extra --no-compile`) as its own process, exactly as a user runs it. Right before
+and right after each training run the environment is stepped with random actions twice: raw (the
+simulator of `gym.make(env_id).unwrapped`, no wrapper, reset at its episode limit) and through the
+script's own wrapper chain (its `make_envs`); a run's ratios are its training steps/s over the mean
+of those, so a shared machine whose speed drifts from minute to minute moves both alike. Training
+steps/s is the steady state: steps over wall time from the end of the first iteration to the end of
+the last (read from the run's TensorBoard events), so start-up and compilation are left out. The
+whole run is also given: its own last `charts/SPS` (compilation included, start-up not) and steps
+over the process's wall time (start-up, imports and compilation included).
+
+`--baseline-rev REV` runs that commit's scripts (read from this repository's git history) interleaved
+with the current ones, in alternating order, and adds the current-over-baseline ratios of the steady
+state and of steps over wall time, each run taken over the raw steps/s measured around it: a speed
+claim is then a ratio measured in one run. With `--repeats R` every script runs R times; the table
+gives medians and the range of the training / raw ratio."""
 
 import argparse
+import importlib.util
 import os
 import subprocess
 import sys
@@ -27,15 +35,46 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from benchmarks.common import ONE_RUN, ROOT, SCRIPTS, read_scalars  # noqa: E402
 
 
-def env_only_sps(env_id, steps, seed=1):
-    """Steps/s of the scripts' wrapper chain under random actions."""
-    import ppo_continuous
+def load(path):
+    """A script as a module of its own (the baseline's and the current ones side by side)."""
+    spec = importlib.util.spec_from_file_location(f"throughput_{abs(hash(str(path)))}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
-    args = ppo_continuous.check_args(ppo_continuous.Args(env_id=env_id, seed=seed))
-    envs = ppo_continuous.make_envs(args, "throughput")
+
+def random_actions(space, steps, seed):
+    space.seed(seed)
+    return [space.sample() for _ in range(steps)]
+
+
+def raw_sps(module, env_id, steps, seed=1):
+    """Steps/s of the simulator alone: no wrapper, random actions, a reset at termination or the episode limit."""
+    import gymnasium as gym
+
+    module.import_env_family(env_id)  # gymnasium 1.x loads no plugins: the script's import of the id's package
+    env = gym.make(env_id)
+    limit, env = env.spec.max_episode_steps or steps, env.unwrapped
+    env.reset(seed=seed)
+    actions, length = random_actions(env.action_space, steps, seed), 0
+    start = time.perf_counter()
+    for action in actions:
+        _, _, terminated, _, _ = env.step(action)
+        length += 1
+        if terminated or length == limit:
+            env.reset()
+            length = 0
+    elapsed = time.perf_counter() - start
+    env.close()
+    return steps / elapsed
+
+
+def chain_sps(module, env_id, steps, seed=1):
+    """Steps/s of a script's vector env and wrapper chain under random actions."""
+    args = module.check_args(module.Args(env_id=env_id, seed=seed))
+    envs = module.make_envs(args, "throughput")
     envs.reset(seed=seed)
-    envs.action_space.seed(seed)
-    actions = [envs.action_space.sample() for _ in range(steps // args.num_envs)]
+    actions = random_actions(envs.action_space, steps // args.num_envs, seed)
     start = time.perf_counter()
     for action in actions:
         envs.step(action)
@@ -44,45 +83,74 @@ def env_only_sps(env_id, steps, seed=1):
     return steps / elapsed
 
 
-def training_sps(script, env_id, steps, extra=()):
-    """(steps/s after the first iteration, the script's own charts/SPS) of one training run."""
+def training_sps(path, env_id, steps, extra=()):
+    """(steady-state steps/s after the first iteration, the run's last charts/SPS, steps over its process's wall
+    time) of one training run."""
     with tempfile.TemporaryDirectory() as workdir:
-        cmd = [sys.executable, str(ROOT / script), *ONE_RUN.get(script, []), "--env-id", env_id,
+        cmd = [sys.executable, str(path), *ONE_RUN.get(path.name, []), "--env-id", env_id,
                "--total-timesteps", str(steps), *extra]
+        start = time.perf_counter()
         subprocess.run(cmd, cwd=workdir, check=True, stdout=subprocess.DEVNULL)
+        wall = time.perf_counter() - start
         sps = read_scalars(Path(workdir) / "runs", wall_time=True)["charts/SPS"]
     # logged at the end of each iteration: from the first to the last is the steady state
     (first_step, _, first_time), (last_step, last_sps, last_time) = sps[0], sps[-1]
-    return (last_step - first_step) / (last_time - first_time), last_sps
+    return (last_step - first_step) / (last_time - first_time), last_sps, last_step / wall
+
+
+def checkout(rev, scripts, into):
+    """The scripts of commit `rev`, written into the folder `into`."""
+    for script in scripts:
+        text = subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:{script}"], check=True, capture_output=True,
+                              text=True).stdout
+        (into / script).write_text(text)
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--env-id", default="HalfCheetah-v4")
-    parser.add_argument("--steps", type=int, default=40960, help="training steps per script (at least 2 rollouts)")
-    parser.add_argument("--env-steps", type=int, default=8192, help="env-only steps before and after each run")
+    parser.add_argument("--steps", type=int, default=40960, help="training steps per run (at least 2 rollouts)")
+    parser.add_argument("--env-steps", type=int, default=8192, help="raw and chain steps before and after each run")
     parser.add_argument("--repeats", type=int, default=1, help="runs of each script, interleaved")
     parser.add_argument("--scripts", nargs="+", default=SCRIPTS)
+    parser.add_argument("--baseline-rev", help="also run this commit's scripts, interleaved with the current ones")
     parser.add_argument("--extra", nargs=argparse.REMAINDER, default=[], help="flags passed to every script")
     args = parser.parse_args()
 
-    results = {script: [] for script in args.scripts}  # (env-only, training, charts/SPS) of each run
-    for _ in range(args.repeats):
-        for script in args.scripts:
-            before = env_only_sps(args.env_id, args.env_steps)
-            sps, logged = training_sps(script, args.env_id, args.steps, args.extra)
-            env_sps = float(np.mean([before, env_only_sps(args.env_id, args.env_steps)]))
-            results[script].append((env_sps, sps, logged))
+    with tempfile.TemporaryDirectory() as baseline_dir:
+        versions = {"": ROOT}
+        if args.baseline_rev:
+            checkout(args.baseline_rev, args.scripts, Path(baseline_dir))
+            versions[f" @ {args.baseline_rev}"] = Path(baseline_dir)
+        modules = {(v, s): load(folder / s) for v, folder in versions.items() for s in args.scripts}
+        results = {key: [] for key in modules}  # (raw, chain, training, charts/SPS, whole) of each run
+        for repeat in range(args.repeats):
+            order = list(versions) if repeat % 2 == 0 else list(versions)[::-1]  # alternating: drift cancels
+            for script in args.scripts:
+                for version in order:
+                    module, env_id, env_steps = modules[version, script], args.env_id, args.env_steps
+                    before = raw_sps(module, env_id, env_steps), chain_sps(module, env_id, env_steps)
+                    trained = training_sps(versions[version] / script, env_id, args.steps, args.extra)
+                    after = raw_sps(module, env_id, env_steps), chain_sps(module, env_id, env_steps)
+                    results[version, script].append((*np.mean([before, after], axis=0), *trained))
 
     extra = " ".join(args.extra)
     print(f"{args.env_id}, {args.steps} steps a run, {args.repeats} run(s) a script, {os.cpu_count()} cores")
-    print("| run | env only steps/s | training steps/s | training / env-only | range | charts/SPS (whole run) |")
-    print("|-|-|-|-|-|-|")
-    for script, runs in results.items():
-        env_sps, sps, logged = np.median(np.array(runs), axis=0)
-        ratios = [s / e for e, s, _ in runs]
-        print(f"| {script} {extra} | {env_sps:,.0f} | {sps:,.0f} | {np.median(ratios):.2f} | "
-              f"{min(ratios):.2f}-{max(ratios):.2f} | {logged:,.0f} |")
+    print("| run | raw steps/s | chain steps/s | training steps/s | training / raw | range | charts/SPS "
+          "(whole run) | steps / wall time |" + (" steady / baseline | wall / baseline |" * bool(args.baseline_rev)))
+    print("|-|-|-|-|-|-|-|-|" + "-|-|" * bool(args.baseline_rev))
+    for (version, script), runs in results.items():
+        raw, chain, sps, logged, whole = np.median(np.array(runs), axis=0)
+        ratios = [s / r for r, _, s, _, _ in runs]
+        label = f"{script}{version} {extra}".strip()
+        row = (f"| {label} | {raw:,.0f} | {chain:,.0f} | {sps:,.0f} | {np.median(ratios):.3f} | "
+               f"{min(ratios):.3f}-{max(ratios):.3f} | {logged:,.0f} | {whole:,.0f} |")
+        if args.baseline_rev:  # per repeat, a run over the baseline's run next to it, each over its raw steps/s
+            base = results[f" @ {args.baseline_rev}", script]
+            steady = np.median([(s / r) / (bs / br) for (r, _, s, _, _), (br, _, bs, _, _) in zip(runs, base)])
+            wall = np.median([(w / r) / (bw / br) for (r, *_, w), (br, *_, bw) in zip(runs, base)])
+            row += " - | - |" if version else f" {steady:.2f} | {wall:.2f} |"
+        print(row)
 
 
 if __name__ == "__main__":

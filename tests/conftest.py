@@ -9,8 +9,9 @@ import pytest
 
 from benchmarks.common import ONE_RUN, ROOT, SCRIPTS, read_scalars, run_dirs
 
-# a small but complete configuration: a few iterations of every part of the loop
-SMALL = ["--num-steps", "128", "--num-minibatches", "4", "--update-epochs", "2"]
+# a small but complete configuration: a few iterations of every part of the loop, eager, as compiling would take
+# longer than these runs (the default, compiled path has tests of its own: test_compile.py)
+SMALL = ["--num-steps", "128", "--num-minibatches", "4", "--update-epochs", "2", "--no-compile"]
 
 
 def load_script(script):
@@ -46,7 +47,8 @@ def train(script, tmp_path, *flags, timeout=600):
     return read_scalars(run_dir)
 
 
-PENDULUM_ARGS = dict(env_id="Pendulum-v1", total_timesteps=256, num_steps=128, num_minibatches=4, update_epochs=2)
+PENDULUM_ARGS = dict(env_id="Pendulum-v1", total_timesteps=256, num_steps=128, num_minibatches=4, update_epochs=2,
+                     compile=False)
 
 
 def args_in(module, tmp_path, **fields):

@@ -268,10 +268,10 @@ def test_rad_and_drac_at_their_defaults_differ_from_ppo(method, tmp_path):
 
 def test_drac_passes_no_gradient_through_its_targets():
     """G_pi's target action a' ~ pi(. | s) and G_v's V(s) are constants: the gradients are those of the
-    regularizers with both detached, drawn as drac_losses draws them (the factors, then a' by inverse CDF)."""
+    regularizers with both detached, drawn as drac_draws draws them (the factors, then a''s uniforms)."""
     torch.manual_seed(0)
     agent, obs = RAD.Agent(5, 2), torch.randn(256, 5)
-    g_pi, g_v = RAD.drac_losses(agent, obs, 0.6, 1.2, torch.Generator().manual_seed(7))
+    g_pi, g_v = RAD.drac_losses(agent, obs, *RAD.drac_draws(256, 2, 0.6, 1.2, torch.Generator().manual_seed(7)))
     generator = torch.Generator().manual_seed(7)
     aug_obs = obs * torch.empty(256, 1).uniform_(0.6, 1.2, generator=generator)
     u = torch.rand((256, 2), generator=generator)

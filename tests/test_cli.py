@@ -50,14 +50,6 @@ def test_missing_package_names_its_install(module, flags, fix, tmp_path):
     assert_one_line_error(result, fix, tmp_path)
 
 
-def test_compile_without_a_cpp_compiler(tmp_path):
-    no_compiler = tmp_path / "bin"  # a PATH with no compiler on it
-    no_compiler.mkdir()
-    result = run_script("rpo_continuous.py", "--env-id", "Pendulum-v1", "--compile", cwd=tmp_path,
-                        env={"PATH": str(no_compiler), "CXX": ""})
-    assert_one_line_error(result, "--compile needs a C++ compiler", tmp_path)
-
-
 def test_unwritable_run_folder(tmp_path):
     (tmp_path / "runs").write_text("a file where the run folder should be")
     result = run_script("rpo_continuous.py", "--env-id", "Pendulum-v1", cwd=tmp_path)

@@ -14,8 +14,10 @@ SEED = 1
 @pytest.mark.slow
 @pytest.mark.parametrize("script", ["rpo_continuous.py", "ppo_continuous.py"])
 def test_rpo_learns_pendulum_where_ppo_does_not(script, tmp_path):
+    # eager, where the bounds' margins were measured: the compiled step rounds differently (in the last bit of
+    # float32), so its runs take other trajectories; their figures are in the README, the paper's effect holds
     scalars = train(script, tmp_path, "--env-id", "Pendulum-v1", "--total-timesteps", str(STEPS), "--seed",
-                    str(SEED), timeout=3600)
+                    str(SEED), "--no-compile", timeout=3600)
     returns = [value for _, value in scalars["charts/episodic_return"]]
     final = np.mean(returns[-10:])  # the mean of the last 10 training episodes, as the results tables report
     print(f"{script}: mean of the last 10 episodes {final:.1f} at step {scalars['charts/episodic_return'][-1][0]}")

@@ -17,7 +17,8 @@ def test_plot_figures_table_and_aggregates(tmp_path):
     runs = tmp_path / "runs"
     sweep = run_sweep("--methods", "ppo", "rpo", "--env-ids", "Pendulum-v1", "dm_control/pendulum-swingup-v0",
                       "--seeds", "2", "--total-timesteps", "2048", "--out", str(runs),
-                      "--", "--num-steps", "1024", "--num-minibatches", "4", "--update-epochs", "1", cwd=tmp_path)
+                      "--", "--num-steps", "1024", "--num-minibatches", "4", "--update-epochs", "1", "--no-compile",
+                      cwd=tmp_path)
     assert sweep.returncode == 0, sweep.stdout + sweep.stderr
     figures = tmp_path / "figures"
     result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "plot.py"), str(runs), "--out", str(figures),

@@ -3,7 +3,7 @@ a seed reproduces its run, and RPO at alpha 0 is PPO."""
 
 import pytest
 
-from conftest import SMALL, metrics, read_scalars, run_dirs, run_script, train
+from conftest import SMALL, metrics, train
 
 TAGS = ["charts/episodic_return", "charts/episodic_length", "charts/learning_rate", "charts/SPS",
         "charts/rpo_alpha", "losses/value_loss", "losses/policy_loss", "losses/entropy",
@@ -57,28 +57,3 @@ def test_bootstrap_truncated_changes_the_update(tmp_path):
     assert plain["losses/value_loss"][-1] != boot["losses/value_loss"][-1]
 
 
-def test_compiled_run_does_not_recompile_as_alpha_anneals(tmp_path):
-    result = run_script("rpo_anneal.py", "--env-id", "Pendulum-v1", "--total-timesteps", "640", *SMALL, "--compile",
-                        cwd=tmp_path, env={"TORCH_LOGS": "recompiles"})
-    assert result.returncode == 0, result.stderr[-3000:]
-    # alpha takes five values: its first change makes it a variable of the graph (dynamo's automatic dynamic),
-    # its reaching 0 removes the perturbation; no other value compiles anew
-    assert result.stderr.count("Recompiling function update_step") <= 2, result.stderr[-3000:]
-    (run_dir,) = run_dirs(tmp_path / "runs")
-    assert [v for _, v in read_scalars(run_dir)["charts/rpo_alpha"]] == pytest.approx([0.5, 0.375, 0.25, 0.125, 0])
-
-
-@pytest.mark.parametrize("script, flags", [("rpo_continuous.py", []), ("rad_drac_ppo.py", ["--method", "drac"])])
-def test_compiled_step_is_the_eager_step(script, flags, tmp_path):
-    """--compile changes the speed, not the update: the same losses up to float rounding (RPO's z and DrAC's
-    draws come from the same generators)."""
-    common = ["--env-id", "Pendulum-v1", "--total-timesteps", "384", *SMALL, *flags]
-    eager = train(script, tmp_path / "eager", *common)
-    compiled = train(script, tmp_path / "compiled", *common, "--compile")
-    tags = ["losses/value_loss", "losses/policy_loss", "losses/entropy"]
-    tags += ["losses/drac_policy", "losses/drac_value"] if "drac" in flags else []
-    for tag in tags:
-        assert len(eager[tag]) == 3, tag
-        assert [v for _, v in compiled[tag]] == pytest.approx([v for _, v in eager[tag]], rel=1e-4, abs=1e-6), tag
-    returns = [[v for _, v in run["charts/episodic_return"]] for run in (eager, compiled)]
-    assert len(returns[0]) == 1 and returns[1] == pytest.approx(returns[0], rel=1e-4)

@@ -12,7 +12,7 @@ from conftest import ROOT, read_scalars, run_dirs, run_sweep
 from benchmarks import sweep
 
 SWEEP = str(ROOT / "benchmarks" / "sweep.py")
-TINY = ["--", "--num-steps", "256", "--num-minibatches", "2", "--update-epochs", "1"]
+TINY = ["--", "--num-steps", "256", "--num-minibatches", "2", "--update-epochs", "1", "--no-compile"]
 
 
 def dry_run(*flags):

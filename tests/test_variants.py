@@ -41,14 +41,17 @@ def test_annealed_run_logs_its_alpha(tmp_path):
     assert trace == pytest.approx([0.5, 0.375, 0.25, 0.125, 0.0])
 
 
-@pytest.mark.parametrize("kind", ["numpy", "torch"])
+@pytest.mark.parametrize("kind", ["rad", "drac"])
 def test_amplitude_scaling_range_and_shape(kind):
-    scaling = load_script("rad_drac_ppo.py").random_amplitude_scaling
-    if kind == "numpy":
-        obs, generator = np.ones((4000, 7), dtype=np.float32), np.random.default_rng(0)
+    """RAD's scaling of the rollout's observations (numpy), DrAC's factors of a minibatch (torch)."""
+    module = load_script("rad_drac_ppo.py")
+    obs = np.ones((4000, 7), dtype=np.float32)
+    if kind == "rad":
+        scaled = module.random_amplitude_scaling(obs, 0.6, 1.2, np.random.default_rng(0))
     else:
-        obs, generator = torch.ones(4000, 7), torch.Generator().manual_seed(0)
-    scaled = scaling(obs, 0.6, 1.2, generator)
+        factors, u = module.drac_draws(4000, 3, 0.6, 1.2, torch.Generator().manual_seed(0))
+        scaled = (torch.from_numpy(obs) * factors).numpy()
+        assert u.shape == (4000, 3) and 0 <= u.min() and u.max() < 1 and abs(u.mean() - 0.5) < 0.01
     factors = np.asarray(scaled)
     assert factors.shape == (4000, 7) and factors.dtype == np.float32
     assert (factors == factors[:, :1]).all()  # one factor per sample, the same on every dimension
@@ -62,16 +65,17 @@ def test_drac_losses():
     module = load_script("rad_drac_ppo.py")
     torch.manual_seed(0)
     agent, obs = module.Agent(5, 2), torch.randn(256, 5)
-    g_pi, g_v = module.drac_losses(agent, obs, 0.6, 1.2, torch.Generator().manual_seed(0))
+    draws = module.drac_draws(256, 2, 0.6, 1.2, torch.Generator().manual_seed(0))
+    g_pi, g_v = module.drac_losses(agent, obs, *draws)
     assert g_pi.requires_grad and g_v.requires_grad and g_v.item() > 0
     # with no augmentation, G_v vanishes and G_pi is the policy's cross-entropy with itself: its entropy
-    g_pi, g_v = module.drac_losses(agent, obs, 1.0, 1.0, torch.Generator().manual_seed(0))
+    g_pi, g_v = module.drac_losses(agent, obs, *module.drac_draws(256, 2, 1.0, 1.0, torch.Generator().manual_seed(0)))
     assert g_v.item() == 0.0
     entropy = agent.get_dist(obs).entropy().sum(1).mean().item()
     assert abs(g_pi.item() - entropy) < 0.1
     # the regularizers draw only from their own generator
     state = torch.get_rng_state()
-    module.drac_losses(agent, obs, 0.6, 1.2, torch.Generator().manual_seed(1))
+    module.drac_losses(agent, obs, *module.drac_draws(256, 2, 0.6, 1.2, torch.Generator().manual_seed(1)))
     assert torch.equal(torch.get_rng_state(), state)
 
 

@@ -1,0 +1,86 @@
+"""The default path: the minibatch step compiled by torch.compile, with an eager fallback that says why, a cache
+that spares the next job the compilation, and the eager step's numbers up to float rounding."""
+
+import shutil
+
+import pytest
+
+from conftest import ONE_RUN, SMALL, metrics, read_scalars, run_dirs, run_script, train
+
+DEFAULT = [flag for flag in SMALL if flag != "--no-compile"]  # SMALL on the default, compiled path
+FLAGS = ["--env-id", "Pendulum-v1", "--total-timesteps", "384", *DEFAULT]  # three iterations
+
+
+def run(script, cwd, *flags, env=None):
+    """A run of `script` in cwd: (its stdout, its scalars)."""
+    cwd.mkdir(parents=True, exist_ok=True)
+    result = run_script(script, *ONE_RUN.get(script, []), *FLAGS, *flags, cwd=cwd, env=env)
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-3000:]
+    (run_dir,) = run_dirs(cwd / "runs")
+    return result.stdout, metrics(read_scalars(run_dir))
+
+
+@pytest.mark.parametrize("script, flags", [("ppo_continuous.py", []), ("rpo_continuous.py", []),
+                                           ("rpo_anneal.py", []), ("ppo_entropy_sweep.py", []),
+                                           ("rad_drac_ppo.py", []), ("rad_drac_ppo.py", ["--method", "drac"])])
+def test_the_default_path_compiles_and_a_seed_repeats_its_run(script, flags, tmp_path):
+    first_out, first = run(script, tmp_path / "a", *flags)
+    second_out, second = run(script, tmp_path / "b", *flags)
+    for out in (first_out, second_out):
+        assert [line for line in out.splitlines() if line.startswith("update step:")][0].startswith(
+            "update step: compiled in "), out
+    assert first == second
+
+
+def test_the_next_job_loads_the_compiled_step_from_the_cache(tmp_path):
+    cache = {"TORCHINDUCTOR_CACHE_DIR": str(tmp_path / "cache")}  # empty: the first job compiles from scratch
+    first_out, first = run("rpo_continuous.py", tmp_path / "a", env=cache)
+    second_out, second = run("rpo_continuous.py", tmp_path / "b", env=cache)
+    assert f"(saved in the cache {tmp_path / 'cache'};" in first_out, first_out
+    assert f"(loaded from the cache {tmp_path / 'cache'};" in second_out, second_out
+    assert first == second
+
+
+@pytest.mark.parametrize("why", ["no compiler", "compiling fails"])
+def test_eager_fallback_says_why_and_runs_the_eager_step(why, tmp_path):
+    """Without a C++ compiler, or when compiling raises at the first call, the run says so in one line and goes
+    on eager from that same step: its numbers are bitwise a --no-compile run's."""
+    if why == "no compiler":  # a PATH with no compiler on it
+        (tmp_path / "bin").mkdir()
+        env, expected = {"PATH": str(tmp_path / "bin"), "CXX": ""}, "update step: eager, as torch.compile needs a C++"
+    else:  # a compiler that fails, and an empty cache, so that inductor has to call it
+        env = {"CXX": shutil.which("false"), "TORCHINDUCTOR_CACHE_DIR": str(tmp_path / "cache")}
+        expected = "update step: eager, as compiling failed (InductorError: InvalidCxxCompiler: "
+    out, fallback = run("rpo_continuous.py", tmp_path / "fallback", env=env)
+    lines = [line for line in out.splitlines() if line.startswith("update step:")]
+    assert len(lines) == 1 and lines[0].startswith(expected), out
+    _, eager = run("rpo_continuous.py", tmp_path / "eager", "--no-compile")
+    assert fallback == eager
+
+
+def test_compiled_run_does_not_recompile_as_alpha_anneals(tmp_path):
+    result = run_script("rpo_anneal.py", "--env-id", "Pendulum-v1", "--total-timesteps", "640", *DEFAULT,
+                        cwd=tmp_path, env={"TORCH_LOGS": "recompiles"})
+    assert result.returncode == 0, result.stderr[-3000:]
+    # the learning rate is a tensor input: a new rate compiles nothing. Alpha takes five values: its first change
+    # makes it a variable of the graph (dynamo's automatic dynamic), its reaching 0 removes the perturbation
+    assert result.stderr.count("Recompiling function update_step") <= 2, result.stderr[-3000:]
+    assert "lr ==" not in result.stderr, result.stderr[-3000:]
+    (run_dir,) = run_dirs(tmp_path / "runs")
+    assert [v for _, v in read_scalars(run_dir)["charts/rpo_alpha"]] == pytest.approx([0.5, 0.375, 0.25, 0.125, 0])
+
+
+@pytest.mark.parametrize("script, flags", [("rpo_continuous.py", []), ("rad_drac_ppo.py", ["--method", "drac"])])
+def test_compiled_step_is_the_eager_step(script, flags, tmp_path):
+    """Compiling changes the speed, not the update: the same losses up to float rounding (RPO's z and DrAC's
+    draws come from the same generators)."""
+    common = ["--env-id", "Pendulum-v1", "--total-timesteps", "384", *DEFAULT, *flags]
+    eager = train(script, tmp_path / "eager", *common, "--no-compile")
+    compiled = train(script, tmp_path / "compiled", *common)
+    tags = ["losses/value_loss", "losses/policy_loss", "losses/entropy"]
+    tags += ["losses/drac_policy", "losses/drac_value"] if "drac" in flags else []
+    for tag in tags:
+        assert len(eager[tag]) == 3, tag
+        assert [v for _, v in compiled[tag]] == pytest.approx([v for _, v in eager[tag]], rel=1e-4, abs=1e-6), tag
+    returns = [[v for _, v in run["charts/episodic_return"]] for run in (eager, compiled)]
+    assert len(returns[0]) == 1 and returns[1] == pytest.approx(returns[0], rel=1e-4)
