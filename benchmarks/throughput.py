@@ -14,6 +14,9 @@ the last (read from the run's TensorBoard events), so start-up and compilation a
 whole run is also given: its own last `charts/SPS` (compilation included, start-up not) and steps
 over the process's wall time (start-up, imports and compilation included).
 
+`--profile-chain` prints instead what each wrapper of ppo_continuous.py's chain costs per env step
+(and the baseline's, with `--baseline-rev`).
+
 `--baseline-rev REV` runs that commit's scripts (read from this repository's git history) interleaved
 with the current ones, in alternating order, and adds the current-over-baseline ratios of the steady
 state and of steps over wall time, each run taken over the raw steps/s measured around it: a speed
@@ -83,6 +86,42 @@ def chain_sps(module, env_id, steps, seed=1):
     return steps / elapsed
 
 
+def layer_costs(module, env_id, steps, seed=1):
+    """Microseconds an env step spends in each layer of a script's make_env chain (innermost first; each layer
+    stepped alone, the layers inside it subtracted), in its vector env around them, and in all."""
+    env = module.make_env(env_id, 0, False, None, 0.99)()
+    layers = [env]
+    while hasattr(layers[-1], "env"):
+        layers.append(layers[-1].env)
+    actions, cumulative = random_actions(env.unwrapped.action_space, steps, seed), []
+    for layer in reversed(layers):
+        layer.reset(seed=seed)
+        start = time.perf_counter()
+        for action in actions:
+            _, _, terminated, truncated, _ = layer.step(action)
+            if terminated or truncated:
+                layer.reset()
+        cumulative.append((time.perf_counter() - start) / steps * 1e6)
+    env.close()
+    names = [type(layer).__name__ for layer in reversed(layers)] + ["SyncVectorEnv around the chain"]
+    cumulative.append(1e6 / chain_sps(module, env_id, steps, seed))
+    return {**dict(zip(names, np.diff(cumulative, prepend=0.0))), "the whole step": cumulative[-1]}
+
+
+def profile_chain(modules, env_id, steps, repeats=5):
+    """The table of layer_costs for each version, medians of interleaved repeats."""
+    costs = {version: [] for version in modules}
+    for _ in range(repeats):
+        for version, module in modules.items():
+            costs[version].append(layer_costs(module, env_id, steps))
+    print(f"{env_id}: microseconds an env step spends in each layer (medians of {repeats})")
+    print("| layer | " + " | ".join(v.strip(" @") or "current" for v in modules) + " |")
+    print("|-|" + "-|" * len(modules))
+    for name in costs[""][0]:
+        print(f"| {name} | " + " | ".join(f"{np.median([c.get(name, np.nan) for c in costs[v]]):.1f}"
+                                        for v in modules) + " |")
+
+
 def training_sps(path, env_id, steps, extra=()):
     """(steady-state steps/s after the first iteration, the run's last charts/SPS, steps over its process's wall
     time) of one training run."""
@@ -114,8 +153,12 @@ def main():
     parser.add_argument("--repeats", type=int, default=1, help="runs of each script, interleaved")
     parser.add_argument("--scripts", nargs="+", default=SCRIPTS)
     parser.add_argument("--baseline-rev", help="also run this commit's scripts, interleaved with the current ones")
+    parser.add_argument("--profile-chain", action="store_true",
+                        help="instead: the cost of each wrapper of ppo_continuous.py's chain, per env step")
     parser.add_argument("--extra", nargs=argparse.REMAINDER, default=[], help="flags passed to every script")
     args = parser.parse_args()
+    if args.profile_chain:
+        args.scripts = ["ppo_continuous.py"]
 
     with tempfile.TemporaryDirectory() as baseline_dir:
         versions = {"": ROOT}
@@ -123,6 +166,8 @@ def main():
             checkout(args.baseline_rev, args.scripts, Path(baseline_dir))
             versions[f" @ {args.baseline_rev}"] = Path(baseline_dir)
         modules = {(v, s): load(folder / s) for v, folder in versions.items() for s in args.scripts}
+        if args.profile_chain:
+            return profile_chain({v: modules[v, "ppo_continuous.py"] for v in versions}, args.env_id, args.env_steps)
         results = {key: [] for key in modules}  # (raw, chain, training, charts/SPS, whole) of each run
         for repeat in range(args.repeats):
             order = list(versions) if repeat % 2 == 0 else list(versions)[::-1]  # alternating: drift cancels

@@ -5,6 +5,7 @@ import signal
 import subprocess
 import sys
 import time
+import types
 
 import pytest
 
@@ -132,3 +133,23 @@ def test_interrupt_keeps_finished_jobs_and_a_rerun_resumes_the_stopped_one(metho
     assert list(out.glob(f"Pendulum-v1__{method}__1__*")) == [stopped]  # continued in its folder
     lr_steps = [s for s, _ in read_scalars(stopped)["charts/learning_rate"]]
     assert lr_steps == list(range(256, steps + 1, 256))
+
+
+def test_ray_jobs_get_the_drivers_compile_cache(monkeypatch, tmp_path):
+    """On a cluster a job runs in its node's environment: the driver's TORCHINDUCTOR_CACHE_DIR goes with it (Ray's
+    runtime_env), so that one cache on a shared disk spares every node the compilation."""
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def init(**kwargs):
+        seen.update(kwargs)
+        raise Stop
+
+    monkeypatch.setitem(sys.modules, "ray", types.SimpleNamespace(init=init))
+    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path / "cache"))
+    with pytest.raises(Stop):
+        sweep.run_ray([], tmp_path, "ray://head:10001", 1, None, lambda: False)
+    assert seen["address"] == "ray://head:10001"
+    assert seen["runtime_env"] == {"env_vars": {"TORCHINDUCTOR_CACHE_DIR": str(tmp_path / "cache")}}
