@@ -537,7 +537,7 @@ def compile_step(update_step, enabled):
     torch._dynamo.reset()  # this run's closure replaces an earlier run's (the entropy sweep runs several)
     if hasattr(torch._dynamo.config, "trace_autograd_ops"):  # newer torch: autograd.grad inside the graph
         torch._dynamo.config.trace_autograd_ops = True
-    torch._dynamo.config.specialize_float = False  # floats (an annealed rpo_alpha) as inputs: no recompile
+    torch._dynamo.config.specialize_float = False  # a float that changes (rpo_anneal's alpha) recompiles once only
     torch._inductor.config.fallback_random = True  # RPO's z from torch's own generator, as in eager
     compiled = torch.compile(update_step, fullgraph=True)  # fullgraph: a failed compile has run none of the step
     from torch._dynamo.utils import counters
@@ -549,8 +549,8 @@ def compile_step(update_step, enabled):
         try:
             result = compiled(*inputs)
         except Exception as e:
-            print(f"update step: eager, as compiling failed ({type(e).__name__}: {str(e).strip().splitlines()[0]})",
-                  flush=True)
+            first_line = (str(e).strip().splitlines() or [""])[0]
+            print(f"update step: eager, as compiling failed ({type(e).__name__}: {first_line})", flush=True)
             step = update_step
             return update_step(*inputs)
         cached = "loaded from" if counters["inductor"]["fxgraph_cache_hit"] > hits else "saved in"
