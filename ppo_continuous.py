@@ -98,10 +98,10 @@ def make_env(env_id, idx, capture_video, video_dir, gamma):
         env = gym.wrappers.RecordEpisodeStatistics(env)  # before any reward change: raw returns
         env = gym.wrappers.ClipAction(env)
         env = gym.wrappers.NormalizeObservation(env)  # also casts observations to float32
-        env.obs_rms = RunningMeanStd(env.obs_rms.mean.shape, env.obs_rms.mean.dtype)  # the same statistics, faster
+        env.obs_rms = RunningMeanStd(shape=env.obs_rms.mean.shape, dtype=env.obs_rms.mean.dtype)  # the same, faster
         env = gym.wrappers.TransformObservation(env, lambda obs: np.clip(obs, -10, 10), env.observation_space)
         env = gym.wrappers.NormalizeReward(env, gamma=gamma)
-        env.return_rms = RunningMeanStd(env.return_rms.mean.shape, env.return_rms.mean.dtype)
+        env.return_rms = RunningMeanStd(shape=env.return_rms.mean.shape, dtype=env.return_rms.mean.dtype)
         env = gym.wrappers.TransformReward(env, lambda reward: np.clip(reward, -10, 10))
         return env
 
@@ -112,9 +112,6 @@ class RunningMeanStd(gym.wrappers.utils.RunningMeanStd):
     """gymnasium's running mean and variance, whose update by one sample (each env step's) skips np.mean and
     np.var, a third of the wrapper chain's time, with the same numbers: numpy computes one sample's mean as x / 1
     and its variance as (x - x) ** 2 / 1."""
-
-    def __init__(self, shape, dtype):
-        super().__init__(shape=shape, dtype=dtype)
 
     def update(self, x):
         if len(x) != 1 or x.dtype.kind != "f":
@@ -526,7 +523,7 @@ def compile_step(update_step, enabled):
     if not enabled:
         print("update step: eager (--no-compile)", flush=True)
         return update_step
-    if not (os.environ.get("CXX") or any(map(shutil.which, ("g++", "clang++", "c++")))):
+    if not (os.environ.get("CXX") or any(map(shutil.which, ("g++", "clang++", "c++", "cl")))):
         print("update step: eager, as torch.compile needs a C++ compiler: install g++ or clang++ (or name one in "
               "CXX), or pass --no-compile", flush=True)
         return update_step

@@ -280,8 +280,8 @@ def run_ray(todo, out, address, workers, progress, stopping):
         sys.exit(f"error: --backend ray needs ray ({e}); fix: pip install ray (or the benchmarks extra)")
     address = address or os.environ.get("RAY_ADDRESS")
     # the driver's compile cache reaches the jobs on every node: on a shared disk, one compilation a script and shape
-    cache = {k: os.environ[k] for k in ("TORCHINDUCTOR_CACHE_DIR",) if k in os.environ}
-    runtime_env = {"env_vars": cache} if cache else None
+    cache = os.environ.get("TORCHINDUCTOR_CACHE_DIR")
+    runtime_env = {"env_vars": {"TORCHINDUCTOR_CACHE_DIR": cache}} if cache else None
     if address:
         ray.init(address=address, log_to_driver=False, runtime_env=runtime_env)
     else:  # a local instance, sized like the local backend

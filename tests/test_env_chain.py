@@ -66,7 +66,7 @@ def test_the_one_sample_update_is_numpys(dtype):
     rng = np.random.default_rng(0)
     samples = [rng.normal(size=5) * 10.0 ** rng.integers(-8, 8, size=5) for _ in range(200)]
     samples += [np.array([0.0, -0.0, np.inf, -np.inf, np.nan])] + samples[:20]
-    ours, theirs = PPO.RunningMeanStd((5,), dtype), GymnasiumRunningMeanStd(shape=(5,), dtype=dtype)
+    ours, theirs = PPO.RunningMeanStd(shape=(5,), dtype=dtype), GymnasiumRunningMeanStd(shape=(5,), dtype=dtype)
     for x in samples:
         batch = np.array([x.astype(dtype)])
         ours.update(batch)

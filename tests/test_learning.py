@@ -15,7 +15,7 @@ SEED = 1
 @pytest.mark.parametrize("script", ["rpo_continuous.py", "ppo_continuous.py"])
 def test_rpo_learns_pendulum_where_ppo_does_not(script, tmp_path):
     # eager, where the bounds' margins were measured: the compiled step rounds differently (in the last bit of
-    # float32), so its runs take other trajectories; their figures are in the README, the paper's effect holds
+    # float32), so its runs take other trajectories (their figures, and why the bounds stay eager: the README)
     scalars = train(script, tmp_path, "--env-id", "Pendulum-v1", "--total-timesteps", str(STEPS), "--seed",
                     str(SEED), "--no-compile", timeout=3600)
     returns = [value for _, value in scalars["charts/episodic_return"]]
