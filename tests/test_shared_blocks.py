@@ -94,3 +94,34 @@ def test_the_algorithm_comes_first(script):
     agent = ast.get_source_segment(text, next(n for n in tree.body if getattr(n, "name", None) == "Agent"))
     perturb = [line for line in agent.splitlines() if "# RPO: perturb the mean in the update" in line]
     assert len(perturb) == 1 and "rpo_alpha > 0" in perturb[0]
+
+
+# the batched script shares every block that does the same job; its environments, rollout and run machinery differ
+BATCHED = "rpo_continuous_batched.py"
+BATCHED_SHARED = ["DISTRIBUTIONS", "layer_init", "Agent", "compute_gae", "ppo_loss", "ratio_stats",
+                  "explained_variance", "flatten_parameters", "clip_grad_norm", "adam_state", "adam_step",
+                  "EXIT_INTERRUPTED", "RESUMABLE_CHANGES", "NUMPY_GLOBALS", "exit_on", "parse_args", "compile_step",
+                  "checkpoint_file", "load_file", "save_atomically"]
+
+
+@pytest.mark.parametrize("name", BATCHED_SHARED)
+def test_the_batched_script_shares_the_block(name):
+    assert top_level(BATCHED).get(name) == top_level("ppo_continuous.py")[name], f"{name} differs in {BATCHED}"
+
+
+def test_the_batched_script_reads_in_the_same_order():
+    text = (ROOT / BATCHED).read_text()
+    tree = ast.parse(text)
+    starts = {getattr(n, "name", None): n.lineno for n in tree.body}
+    banners = [i for i, line in enumerate(text.splitlines(), 1) if line.startswith("# ====")]
+    assert len(banners) == 2 and banners[1] - banners[0] <= 4
+    algorithm = ["Args", "make_envs", "Cartpole", "BallBalance", "layer_init", "Agent", "compute_gae", "ppo_loss",
+                 "adam_step", "train"]
+    order = [starts[name] for name in algorithm]
+    assert order == sorted(order) and order[-1] < banners[0]
+    assert all(starts[name] > banners[1] for name in ["check_args", "parse_args", "Run", "load_file", "snapshot",
+                                                      "restore_training", "evaluate", "evaluate_saved"])
+    # the Run is the others' but for what the batched worlds lack: normalization statistics, videos
+    run = difflib.unified_diff(source_of("ppo_continuous.py", "Run"), source_of(BATCHED, "Run"), n=0, lineterm="")
+    changed = [line for line in run if line[:1] in "+-" and line[:3] not in ("+++", "---")]
+    assert len(changed) <= 20 and not any("normalization" in line for line in changed if line[0] == "+")

@@ -1,0 +1,919 @@
+"""RPO on batched simulators: IsaacGym's Cartpole and BallBalance (paper, figure 8) as thousands of MuJoCo Warp worlds.
+
+A single-file script in CleanRL's style, after CleanRL's `ppo_continuous_action_isaacgym.py` (whose settings are
+the defaults here, as `../shared/specs/isaacgym-tasks.md` records them) with RPO's perturbation (`rpo_alpha` 0.5);
+`--rpo-alpha 0` is PPO. It differs from `rpo_continuous.py` in the environments and the rollout only: the worlds
+are stepped together by `mujoco_warp` (on the GPU with --cuda when there is one, on the CPU otherwise), and their
+observations, rewards, resets and episode statistics stay torch tensors on that device; the Agent, the loss, GAE and
+the update step are the other scripts' own. The tasks keep IsaacGym's conventions: actions are clamped to [-1, 1] by
+the task, a world that ends returns its terminal observation and is reset on the next step, and timeouts count as
+terminations (neither reference trainer bootstraps them). No observation or reward normalization (CleanRL's).
+Needs `pip install ".[batched]"` (mujoco-warp, which brings warp-lang).
+
+Logged losses (`losses/*`) are means over every minibatch of the iteration. `charts/episodic_return` and
+`charts/episodic_length` are, at each rollout step where episodes ended, their mean over those episodes.
+"""
+
+import contextlib
+import dataclasses
+import importlib.util
+import math
+import os
+import random
+import shutil
+import signal
+import sys
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+from typing import Optional
+
+import mujoco
+import numpy as np
+import torch
+import torch.nn as nn
+import tyro
+from torch.distributions import Gumbel, Laplace, Normal
+
+DISTRIBUTIONS = {"normal": Normal, "laplace": Laplace, "gumbel": Gumbel}
+
+
+@dataclass
+class Args:
+    # Algorithm specific arguments (CleanRL's ppo_continuous_action_isaacgym; the paper's figure 8: 100M steps)
+    env_id: str = "Cartpole"  # the task: Cartpole or BallBalance (IsaacGym's)
+    total_timesteps: int = 100000000  # total timesteps of the experiments
+    learning_rate: float = 0.0026  # the learning rate of the optimizer
+    num_envs: int = 4096  # the number of parallel worlds
+    num_steps: int = 16  # the number of steps to run in each world per policy rollout
+    anneal_lr: bool = False  # toggle learning rate annealing for policy and value networks
+    gamma: float = 0.99  # the discount factor gamma
+    gae_lambda: float = 0.95  # the lambda for the general advantage estimation
+    num_minibatches: int = 2  # the number of mini-batches
+    update_epochs: int = 4  # the K epochs to update the policy
+    norm_adv: bool = True  # toggles advantages normalization
+    clip_coef: float = 0.2  # the surrogate clipping coefficient
+    clip_vloss: bool = False  # toggles whether or not to use a clipped loss for the value function
+    ent_coef: float = 0.0  # coefficient of the entropy
+    vf_coef: float = 2.0  # coefficient of the value function
+    max_grad_norm: float = 1.0  # the maximum norm for the gradient clipping
+    target_kl: Optional[float] = None  # the target KL divergence threshold
+    rpo_alpha: float = 0.5  # RPO: the mean is shifted by z ~ U(-rpo_alpha, rpo_alpha) in the update; 0 is PPO
+    dist: str = "normal"  # the action distribution: normal, laplace or gumbel
+    hidden: int = 256  # the width of the actor's and critic's two hidden layers (CleanRL's IsaacGym networks)
+
+    # Experiment, logging and long runs
+    exp_name: str = os.path.basename(__file__)[: -len(".py")]  # the name of this experiment
+    seed: int = 1  # seed of the experiment
+    torch_deterministic: bool = True  # if toggled, `torch.backends.cudnn.deterministic=True`
+    cuda: bool = True  # if toggled, cuda is used when available for simulation and learning (CPU otherwise)
+    track: bool = False  # if toggled, this experiment is tracked with Weights and Biases
+    wandb_project_name: str = "rpo"  # the wandb project name
+    wandb_entity: Optional[str] = None  # the entity (team) of the wandb project
+    compile: bool = True  # the minibatch step as one torch.compile graph (eager, saying why, if it cannot compile)
+    runs_dir: str = "runs"  # the folder of the run folders `<env>__<exp_name>__<seed>__<unix time>`
+    checkpoint_every: int = 10  # write `checkpoint.pt` every this many iterations (0: only at start, end and signal)
+    resume: Optional[str] = None  # continue the run of this checkpoint or run folder (experiment flags may not change)
+    save_model: bool = False  # save the agent and args in the run folder's `model.pt`
+    eval_episodes: Optional[int] = None  # episodes of the mean action evaluated at the end (10 with --save-model)
+    eval_model: Optional[str] = None  # evaluate this saved `model.pt` for --eval-episodes (default 10) and exit
+
+    # to be filled in runtime (not flags)
+    batch_size: tyro.conf.Suppress[int] = 0  # the batch size (computed in runtime)
+    minibatch_size: tyro.conf.Suppress[int] = 0  # the mini-batch size (computed in runtime)
+    num_iterations: tyro.conf.Suppress[int] = 0  # the number of iterations (computed in runtime)
+
+
+def make_envs(env_id, num_envs, seed, device):
+    """The task's batched worlds on `device`, their resets drawn from `seed`."""
+    return TASKS[env_id](num_envs, seed, device)
+
+
+class BatchedTask:
+    """num_envs worlds of one MJCF model stepped together by mujoco_warp; state, observations and rewards are torch
+    views of warp's arrays on the device. step(actions) -> (obs, reward, done, episode) in IsaacGym's order: clamp
+    the actions, the task's pre-physics, the substeps, then observations, reward and done; every world starts
+    flagged for reset, and a world flagged done at one step is reset on the next. `episode` is (return, length)
+    of the episodes that ended (valid where done), the done step's reward included."""
+
+    xml, substeps, max_episode_length, obs_dim, action_dim, nconmax, njmax = "", 1, 500, 0, 0, 0, 0
+
+    def __init__(self, num_envs, seed, device):
+        import warp
+
+        warp.config.log_level = warp.LOG_WARNING  # no per-module load lines; set before mujoco_warp builds its kernels
+        import mujoco_warp
+
+        self.warp, self.mjw, self.num_envs, self.device = warp, mujoco_warp, num_envs, torch.device(device)
+        self.warp_device = "cpu" if self.device.type == "cpu" else f"cuda:{self.device.index or 0}"
+        self.mj_model = mujoco.MjModel.from_xml_string(self.xml)
+        with warp.ScopedDevice(self.warp_device):
+            self.model = mujoco_warp.put_model(self.mj_model)
+            self.data = mujoco_warp.put_data(self.mj_model, mujoco.MjData(self.mj_model), nworld=num_envs,
+                                             nconmax=self.nconmax, njmax=self.njmax)
+        self.qpos, self.qvel, self.qacc, self.ctrl = (warp.to_torch(getattr(self.data, name))  # views, no copies
+                                                      for name in ("qpos", "qvel", "qacc", "ctrl"))
+        self.generator = torch.Generator(self.device).manual_seed(seed)
+        self.reset_buf = torch.ones(num_envs, dtype=torch.bool, device=self.device)
+        self.progress = torch.zeros(num_envs, dtype=torch.long, device=self.device)
+        self.episode_return = torch.zeros(num_envs, device=self.device)
+        self.episode_length = torch.zeros(num_envs, dtype=torch.long, device=self.device)
+
+    def reset(self):
+        """IsaacGym's reset() returns the observation buffer before the first step: zeros."""
+        return torch.zeros(self.num_envs, self.obs_dim, device=self.device)
+
+    def simulate(self):
+        with self.warp.ScopedDevice(self.warp_device):
+            for _ in range(self.substeps):
+                self.mjw.step(self.model, self.data)
+
+    def reset_worlds(self, mask, qpos, qvel):
+        """The worlds of `mask` take the state (qpos, qvel): masked writes, no host sync, the same draws each step."""
+        self.qpos.copy_(torch.where(mask[:, None], qpos.to(self.qpos.dtype), self.qpos))
+        self.qvel.copy_(torch.where(mask[:, None], qvel.to(self.qvel.dtype), self.qvel))
+        self.progress.masked_fill_(mask, 0)
+
+    def end_step(self, obs, reward, done):
+        self.reset_buf = done
+        self.episode_return += reward
+        self.episode_length += 1
+        episode = (self.episode_return.clone(), self.episode_length.clone())
+        self.episode_return.masked_fill_(done, 0.0)
+        self.episode_length.masked_fill_(done, 0)
+        return obs.clamp(-5.0, 5.0), reward, done.clone(), episode  # reward and done saw the unclipped state
+
+
+CARTPOLE_XML = """
+<mujoco model="cartpole">
+  <!-- the 0.0166 s control step as 2 substeps; no contacts: the pole cannot reach the ground -->
+  <option timestep="0.0083" gravity="0 0 -9.81"><flag contact="disable"/></option>
+  <worldbody>
+    <geom name="slider" type="box" size="0.015 4 0.015" pos="0 0 2" contype="0" conaffinity="0"/>
+    <body name="cart" pos="0 0 2">
+      <joint name="slider_to_cart" type="slide" axis="0 1 0" range="-4 4" limited="true"/>
+      <geom type="box" size="0.1 0.125 0.1" contype="0" conaffinity="0"/>
+      <!-- the URDF gives no inertia tensors: a uniform box's, as the spec advises (the cart's has no effect) -->
+      <inertial pos="0 0 0" mass="1" diaginertia="0.0085 0.0067 0.0085"/>
+      <body name="pole" pos="0.12 0 0">
+        <joint name="cart_to_pole" type="hinge" axis="1 0 0" limited="false"/>
+        <geom type="box" size="0.02 0.03 0.5" pos="0 0 0.47" contype="0" conaffinity="0"/>
+        <inertial pos="0 0 0.47" mass="1" diaginertia="0.08363 0.08347 0.00043"/>
+      </body>
+    </body>
+  </worldbody>
+  <actuator><motor joint="slider_to_cart" gear="400"/></actuator>
+</mujoco>
+"""
+
+
+class Cartpole(BatchedTask):
+    """IsaacGym's Cartpole: obs (x, x_dot, theta, theta_dot), the action a force of 400 N x a on the cart; reward
+    1 - theta^2 - 0.01 |x_dot| - 0.005 |theta_dot|, or -2 on failure (|x| > 3 or |theta| > pi/2); 500-step
+    episodes. A world done at step k is reset after step k+1's physics, which that step's action went into."""
+
+    xml, substeps, max_episode_length, obs_dim, action_dim, nconmax, njmax = CARTPOLE_XML, 2, 500, 4, 1, 1, 4
+
+    def step(self, actions):
+        self.ctrl.copy_(actions.clamp(-1.0, 1.0).to(self.ctrl.dtype))
+        self.simulate()
+        self.progress += 1
+        u = torch.rand(self.num_envs, 4, device=self.device, generator=self.generator)
+        self.reset_worlds(self.reset_buf, 0.2 * (u[:, :2] - 0.5), 0.5 * (u[:, 2:] - 0.5))  # U(-0.1, 0.1), U(-.25, .25)
+        x, theta, x_dot, theta_dot = self.qpos[:, 0], self.qpos[:, 1], self.qvel[:, 0], self.qvel[:, 1]
+        failed = (x.abs() > 3.0) | (theta.abs() > math.pi / 2)
+        reward = torch.where(failed, -2.0, 1.0 - theta ** 2 - 0.01 * x_dot.abs() - 0.005 * theta_dot.abs())
+        done = failed | (self.progress >= self.max_episode_length - 1)
+        return self.end_step(torch.stack([x, x_dot, theta, theta_dot], 1).float(), reward.float(), done)
+
+
+def ball_balance_xml():
+    """IsaacGym's balance bot: a tray on three legs (passive hips, position-servoed knees, feet pinned to the
+    ground) and a ball. Leg j hangs at yaw theta_j = 0, 120, 240 deg, pitched -135 deg: q_z(theta_j) q_y(-135)."""
+    legs, pins, servos = [], [], []
+    for j, yaw in enumerate((0.0, 120.0, 240.0)):
+        c, s = math.cos(math.radians(yaw) / 2), math.sin(math.radians(yaw) / 2)
+        p, q = math.cos(math.radians(-135) / 2), math.sin(math.radians(-135) / 2)
+        quat = (c * p, -s * q, c * q, s * p)  # q_z(yaw) * q_y(-135 deg)
+        x, y = 0.272721 * math.cos(math.radians(yaw)), 0.272721 * math.sin(math.radians(yaw))
+        # armature 0.01: MuJoCo's soft pins let the massless-looking loop drift without it (the tray sank or a
+        # hip ran to its limit at 2.5 ms substeps); IsaacGym's reduced-coordinate solver needs none
+        legs.append(f"""
+      <body name="upper_leg{j}" pos="{x:.6f} {y:.6f} -0.157279" quat="{' '.join(f'{v:.6f}' for v in quat)}">
+        <joint name="hip{j}" type="hinge" pos="0 0 -0.18" axis="0 1 0" range="-45 45" armature="0.01"/>
+        <geom type="capsule" size="0.02 0.18" density="1000"/>
+        <body name="lower_leg{j}" pos="-0.18 0 0.18" quat="0.707107 0 -0.707107 0">
+          <joint name="knee{j}" type="hinge" pos="0 0 -0.18" axis="0 1 0" range="-70 90" armature="0.01"/>
+          <geom type="capsule" size="0.02 0.18" density="1000"/>
+        </body>
+      </body>""")
+        pins.append(f'<connect body1="lower_leg{j}" anchor="0 0 0.18" solref="0.02 1"/>')  # IsaacGym's attractors
+        servos.append(f'<position joint="knee{j}" kp="4000" kv="100"/>')  # PhysX's implicit PD drive
+    return f"""
+<mujoco model="ball_balance">
+  <compiler angle="degree" inertiafromgeom="true" autolimits="true"/>
+  <!-- the 0.01 s control step as 4 substeps (the spec: 2-2.5 ms for the ball's impacts and kp 4000) -->
+  <option timestep="0.0025" integrator="implicitfast" gravity="0 0 -9.81"/>
+  <!-- only the ball collides (with the tray, the legs and the ground): the pins replace the feet's contacts -->
+  <default><geom contype="0" conaffinity="1"/></default>
+  <worldbody>
+    <geom name="ground" type="plane" size="10 10 0.1"/>
+    <body name="tray" pos="0 0 0.559117">
+      <freejoint/>
+      <geom type="cylinder" size="0.5 0.01" density="100"/>{"".join(legs)}
+    </body>
+    <body name="ball" pos="0.2 0 2.0">
+      <freejoint/>
+      <geom type="sphere" size="0.1" density="200" contype="1"/>
+    </body>
+  </worldbody>
+  <equality>{"".join(pins)}</equality>
+  <actuator>{"".join(servos)}</actuator>
+</mujoco>
+"""
+
+
+class BallBalance(BatchedTask):
+    """IsaacGym's BallBalance: keep a ball, dropped toward the tray, near (0, 0, 0.7). The 3 actions move the knee
+    targets by 0.2 rad x a (clamped to [-70, 90] deg); obs (24): knee angles and velocities, the ball's position and
+    velocity, and the three force sensors on the tray / 20; reward 1 / (1 + distance) / (1 + ball speed); done when
+    the ball is below 0.15 or at 499 steps. A world done at step k is reset before step k+1's action, which is
+    dropped (the targets return to 0)."""
+
+    xml, substeps, max_episode_length, obs_dim, action_dim, nconmax, njmax = ball_balance_xml(), 4, 500, 24, 3, 8, 64
+    knees, sensors = [8, 10, 12], torch.tensor([[0.4 * math.cos(t), 0.4 * math.sin(t), 0.0] for t in
+                                                (0.0, 2 * math.pi / 3, 4 * math.pi / 3)])
+
+    def __init__(self, num_envs, seed, device):
+        super().__init__(num_envs, seed, device)
+        tray = self.mj_model.body("tray").id
+        self.tray_mass, self.tray_inertia = float(self.mj_model.body_mass[tray]), torch.tensor(
+            self.mj_model.body_inertia[tray], dtype=torch.float32, device=self.device)
+        self.gravity = torch.tensor(self.mj_model.opt.gravity, dtype=torch.float32, device=self.device)
+        self.sensors = self.sensors.to(self.device)
+        self.initial_qpos = torch.tensor(self.mj_model.qpos0, dtype=torch.float32, device=self.device)
+        self.targets = torch.zeros(num_envs, 3, device=self.device)
+
+    def step(self, actions):
+        u = torch.rand(self.num_envs, 5, device=self.device, generator=self.generator)
+        radius, phi, z = 0.001 + 0.499 * u[:, 0], math.pi * (2 * u[:, 1] - 1), 1.0 + u[:, 2]
+        inward = -(radius - 0.001) / 0.499 * 5.0 * u[:, 3]  # horizontal speed U(0, 5), scaled by the radius
+        qpos = self.initial_qpos.repeat(self.num_envs, 1)  # the tray level at rest, every joint at 0
+        qpos[:, 13:16] = torch.stack([radius * phi.cos(), radius * phi.sin(), z], 1)
+        qvel = torch.zeros_like(self.qvel, dtype=torch.float32)
+        qvel[:, 12:15] = torch.stack([inward * phi.cos(), inward * phi.sin(), torch.full_like(z, -5.0)], 1)
+        resetting = self.reset_buf
+        self.reset_worlds(resetting, qpos, qvel)
+        self.targets = (self.targets + 0.2 * actions.clamp(-1.0, 1.0)).clamp(math.radians(-70), math.radians(90))
+        self.targets.masked_fill_(resetting[:, None], 0.0)  # a reset world's action has no effect
+        self.ctrl.copy_(self.targets.to(self.ctrl.dtype))
+        self.simulate()
+        self.progress += 1
+        ball, ball_velocity = self.qpos[:, 13:16].float(), self.qvel[:, 12:15].float()
+        distance = (ball - torch.tensor([0.0, 0.0, 0.7], device=self.device)).norm(dim=1)
+        reward = 1.0 / (1.0 + distance) / (1.0 + ball_velocity.norm(dim=1))
+        done = (ball[:, 2] < 0.15) | (self.progress >= self.max_episode_length - 1)
+        obs = torch.cat([self.qpos[:, self.knees].float(), self.qvel[:, [k - 1 for k in self.knees]].float(), ball,
+                         ball_velocity, self.sensor_readings() / 20.0], 1)
+        return self.end_step(obs, reward, done)
+
+    def sensor_readings(self):
+        """IsaacGym's three force sensors on the tray, (F, tau_0, tau_1, tau_2) in tray axes: the wrench the legs
+        and the ball put on the tray (the spec's safest choice: gravity excluded), from the tray's acceleration:
+        F = m (a - g), tau = I alpha + w x I w about its centre, and each sensor's torque about its own point."""
+        w, x, y, z = self.qpos[:, 3:7].float().unbind(1)
+        rotation = torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+                                2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+                                2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], 1).view(-1, 3, 3)
+        world_force = self.tray_mass * (self.qacc[:, :3].float() - self.gravity)
+        force = torch.einsum("nji,nj->ni", rotation, world_force)  # into tray axes
+        omega, alpha = self.qvel[:, 3:6].float(), self.qacc[:, 3:6].float()  # a free joint's are in body axes
+        torque = self.tray_inertia * alpha + torch.cross(omega, self.tray_inertia * omega, dim=1)
+        torques = [torque + torch.cross(-s.expand_as(force), force, dim=1) for s in self.sensors]
+        return torch.cat([force, *torques], 1)
+
+
+TASKS = {"Cartpole": Cartpole, "BallBalance": BallBalance}
+
+
+def layer_init(layer, std=np.sqrt(2), bias_const=0.0):
+    torch.nn.init.orthogonal_(layer.weight, std)
+    torch.nn.init.constant_(layer.bias, bias_const)
+    return layer
+
+
+class Agent(nn.Module):
+    def __init__(self, obs_dim, action_dim, dist="normal", rpo_alpha=0.0, hidden=64):
+        super().__init__()
+        self.dist = DISTRIBUTIONS[dist]
+        self.rpo_alpha = rpo_alpha
+        self.critic = nn.Sequential(layer_init(nn.Linear(obs_dim, hidden)), nn.Tanh(),
+                                    layer_init(nn.Linear(hidden, hidden)), nn.Tanh(),
+                                    layer_init(nn.Linear(hidden, 1), std=1.0))
+        self.actor_mean = nn.Sequential(layer_init(nn.Linear(obs_dim, hidden)), nn.Tanh(),
+                                        layer_init(nn.Linear(hidden, hidden)), nn.Tanh(),
+                                        layer_init(nn.Linear(hidden, action_dim), std=0.01))
+        self.actor_logstd = nn.Parameter(torch.zeros(1, action_dim))
+
+    def get_value(self, x):
+        return self.critic(x)
+
+    def get_dist(self, x, perturb=False):
+        """The action distribution at x; with `perturb`, RPO's: location + z, z ~ U(-alpha, alpha)."""
+        loc = self.actor_mean(x)
+        if perturb and self.rpo_alpha > 0:  # RPO: perturb the mean in the update, a fresh z per sample and dimension
+            # alpha scales a U(-1, 1) draw (rather than being its bound) so that torch.compile can keep it a variable
+            loc = loc + torch.empty_like(loc).uniform_(-1.0, 1.0) * self.rpo_alpha
+        # validate_args=False: no argument checks on the hot path
+        return self.dist(loc, self.actor_logstd.exp().expand_as(loc), validate_args=False)
+
+    def get_action_and_value(self, x, action=None):
+        """Without `action` (rollout): sample the unperturbed policy. With it (update): RPO perturbs."""
+        probs = self.get_dist(x, perturb=action is not None)
+        if action is None:
+            action = probs.sample()
+        return action, probs.log_prob(action).sum(1), probs.entropy().sum(1), self.critic(x)
+
+    def numpy_policy(self):
+        """The rollout's policy, unperturbed, as a numpy function (obs, noise) -> loc + scale * noise of the current
+        weights: Normal, Laplace and Gumbel are location-scale families, so with standard noise it samples. Numpy,
+        as the rollout acts on one observation a step, where torch's per-call overhead costs more than the MLP."""
+        layers = [(m.weight.detach().cpu().numpy().T, m.bias.detach().cpu().numpy())
+                  for m in self.actor_mean if isinstance(m, nn.Linear)]
+        scale = self.actor_logstd.detach().exp().cpu().numpy()
+
+        def act(x, noise):
+            for w, b in layers[:-1]:
+                x = np.tanh(x @ w + b)
+            return x @ layers[-1][0] + layers[-1][1] + scale * noise
+
+        return act
+
+
+def compute_gae(rewards, values, terminations, truncations, final_values, next_value, gamma, gae_lambda,
+                bootstrap_truncated=False):
+    """Generalized advantage estimation over a rollout of shape (num_steps, num_envs); returns (advantages, returns).
+    Step t's successor value is values[t + 1] (next_value after the last step), unless step t ended its episode:
+    then 0 after a termination, and after a truncation 0 too (the paper's implementation) or, with
+    `bootstrap_truncated`, final_values[t], the value of the episode's final observation."""
+    dones = terminations | truncations
+    successor = np.concatenate([values[1:], next_value[None]])
+    bootstrap = truncations & ~terminations if bootstrap_truncated else np.zeros_like(dones)
+    successor = np.where(dones, np.where(bootstrap, final_values, 0.0), successor)
+    deltas = rewards + gamma * successor - values
+    decay = gamma * gae_lambda * (1.0 - dones)
+    advantages = np.zeros_like(rewards)
+    lastgaelam = np.zeros_like(rewards[0])
+    for t in reversed(range(rewards.shape[0])):
+        lastgaelam = advantages[t] = deltas[t] + decay[t] * lastgaelam
+    return advantages, advantages + values
+
+
+def ppo_loss(agent, mb_obs, mb_actions, mb_logprobs, mb_advantages, mb_returns, mb_values, args):
+    """The PPO loss of one minibatch and its diagnostics (CleanRL's ppo_continuous_action)."""
+    _, newlogprob, entropy, newvalue = agent.get_action_and_value(mb_obs, mb_actions)
+    logratio = newlogprob - mb_logprobs
+    ratio = logratio.exp()
+    if args.norm_adv:
+        mb_advantages = (mb_advantages - mb_advantages.mean()) / (mb_advantages.std() + 1e-8)
+    # Policy loss
+    pg_loss1 = -mb_advantages * ratio
+    pg_loss2 = -mb_advantages * torch.clamp(ratio, 1 - args.clip_coef, 1 + args.clip_coef)
+    pg_loss = torch.max(pg_loss1, pg_loss2).mean()
+    # Value loss
+    newvalue = newvalue.view(-1)
+    if args.clip_vloss:
+        v_loss_unclipped = (newvalue - mb_returns) ** 2
+        v_clipped = mb_values + torch.clamp(newvalue - mb_values, -args.clip_coef, args.clip_coef)
+        v_loss_clipped = (v_clipped - mb_returns) ** 2
+        v_loss = 0.5 * torch.max(v_loss_unclipped, v_loss_clipped).mean()
+    else:
+        v_loss = 0.5 * ((newvalue - mb_returns) ** 2).mean()
+    entropy_loss = entropy.mean()
+    loss = pg_loss - args.ent_coef * entropy_loss + v_loss * args.vf_coef
+    return loss, torch.stack([v_loss, pg_loss, entropy_loss]).detach(), logratio.detach()
+
+
+def ratio_stats(logratio, clip_coef):
+    """old_approx_kl, approx_kl (http://joschu.net/blog/kl-approx.html) and clipfrac of log-ratios."""
+    ratio = logratio.exp()
+    return (-logratio).mean(), ((ratio - 1) - logratio).mean(), ((ratio - 1.0).abs() > clip_coef).float().mean()
+
+
+def explained_variance(y_pred, y_true):
+    var_y = np.var(y_true)
+    return np.nan if var_y == 0 else 1 - np.var(y_true - y_pred) / var_y
+
+
+# The update step: what loss.backward(), clip_grad_norm_ and torch.optim.Adam do, up to float rounding, written out on
+# one flat parameter tensor: elementwise work on one tensor instead of one per layer, and one graph to compile.
+def flatten_parameters(module):
+    """Move every parameter into one contiguous tensor, returned; the parameters become views into it."""
+    params = list(module.parameters())
+    flat = torch.cat([p.detach().reshape(-1) for p in params])
+    offset = 0
+    for p in params:
+        p.data = flat[offset:offset + p.numel()].view_as(p)
+        offset += p.numel()
+    return flat
+
+
+def clip_grad_norm(grad, max_norm):
+    """`grad` scaled as torch.nn.utils.clip_grad_norm_ scales it (a new tensor)."""
+    return grad * torch.clamp(max_norm / (torch.linalg.vector_norm(grad) + 1e-6), max=1.0)
+
+
+def adam_state(flat_params):
+    """Adam's step count (float64: bias corrections in double, as torch.optim.Adam) and moment estimates."""
+    return {"step": torch.zeros((), dtype=torch.float64, device=flat_params.device),
+            "exp_avg": torch.zeros_like(flat_params), "exp_avg_sq": torch.zeros_like(flat_params)}
+
+
+def adam_step(flat_params, grad, adam, lr, betas=(0.9, 0.999), eps=1e-5):
+    """torch.optim.Adam's update of `flat_params` in place (eps 1e-5: CleanRL's)."""
+    adam["step"] += 1
+    adam["exp_avg"].lerp_(grad, 1 - betas[0])
+    adam["exp_avg_sq"].mul_(betas[1]).addcmul_(grad, grad, value=1 - betas[1])
+    denom = (adam["exp_avg_sq"].sqrt() / (1 - betas[1] ** adam["step"]).sqrt()).add_(eps)
+    flat_params.sub_(adam["exp_avg"] / denom * (lr / (1 - betas[0] ** adam["step"])))
+
+
+def train(args):
+    """One training run of `args` (checked by `check_args`), or the rest of the run of `args.resume`;
+    returns its run folder's name."""
+    run = Run(args)  # the run's folder; on a resume, the checkpoint's
+    if run.finished:
+        return run.name
+
+    # TRY NOT TO MODIFY: seeding
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    torch.backends.cudnn.deterministic = args.torch_deterministic
+    torch.set_num_threads(1)  # one intra-op thread: on 2 cores more ran slower, and it never fights the simulator
+    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
+
+    envs = make_envs(args.env_id, args.num_envs, run.reset_seed, device)
+    writer = run.open_writer()
+    obs_dim, action_dim = envs.obs_dim, envs.action_dim
+    agent = Agent(obs_dim, action_dim, args.dist, args.rpo_alpha, args.hidden).to(device)
+    flat_params = flatten_parameters(agent)
+    params = list(agent.parameters())
+    adam = adam_state(flat_params)
+    lr_now = args.learning_rate
+
+    def update_step(minibatch, lr):
+        """One minibatch: the PPO loss's gradient, its norm clipped, an Adam step; returns loss terms and log-ratios."""
+        loss, losses, logratio = ppo_loss(agent, *minibatch, args)
+        grad = torch.cat([g.view(-1) for g in torch.autograd.grad(loss, params)])
+        with torch.no_grad():
+            adam_step(flat_params, clip_grad_norm(grad, args.max_grad_norm), adam, lr)
+        return losses, logratio
+
+    update_step = compile_step(update_step, args.compile)  # one compiled graph, or eager: a line says which
+
+    # Rollout storage, on the simulation's device
+    obs = torch.zeros((args.num_steps, args.num_envs, obs_dim), device=device)
+    actions = torch.zeros((args.num_steps, args.num_envs, action_dim), device=device)
+    rewards = torch.zeros((args.num_steps, args.num_envs), device=device)
+    dones = torch.zeros((args.num_steps, args.num_envs), dtype=torch.bool, device=device)
+    ended = torch.zeros((3, args.num_steps), device=device)  # per step: episodes ended, their returns, lengths
+
+    # TRY NOT TO MODIFY: start the game
+    stop = run.catch_signals()  # SIGTERM / SIGINT: finish the step, write the checkpoint, exit with EXIT_INTERRUPTED
+    if run.checkpoint is not None:
+        lr_now = restore_training(run.checkpoint, agent, adam)
+    state = snapshot()  # what a checkpoint holds besides the agent and Adam
+    next_obs = envs.reset()
+    run.start(agent, adam, state, lr_now)
+    global_step = start_step = run.global_step
+    start_time, recent_returns = time.time(), deque(maxlen=10)
+    try:
+        for iteration in range(run.start_iteration, args.num_iterations + 1):
+            iteration_start_step = global_step
+            # Annealing the rate if instructed to do so.
+            frac = 1.0 - (iteration - 1.0) / args.num_iterations
+            lr_now = frac * args.learning_rate if args.anneal_lr else args.learning_rate
+
+            with torch.inference_mode():
+                for step in range(args.num_steps):
+                    obs[step] = next_obs
+                    actions[step] = agent.get_dist(next_obs).sample()  # raw: the task clamps it
+                    next_obs, rewards[step], dones[step], (episode_return, episode_length) = envs.step(actions[step])
+                    ended[:, step] = torch.stack([dones[step].sum(), (episode_return * dones[step]).sum(),
+                                                  (episode_length * dones[step]).sum()])
+                    if stop:
+                        break
+            if stop:  # the agent is as it was before this rollout: checkpoint the state of then
+                run.save(iteration - 1, iteration_start_step, state, lr_now)
+                break
+            for step, (count, returns_sum, lengths_sum) in enumerate(ended.T.tolist()):  # one host sync
+                if count:
+                    step_of = global_step + (step + 1) * args.num_envs
+                    writer.add_scalar("charts/episodic_return", returns_sum / count, step_of)
+                    writer.add_scalar("charts/episodic_length", lengths_sum / count, step_of)
+                    recent_returns.append(returns_sum / count)
+            global_step += args.num_steps * args.num_envs
+
+            # The policy did not change during the rollout: log-probabilities and values in one batch
+            b_obs, b_actions = obs.view(-1, obs_dim), actions.view(-1, action_dim)
+            with torch.no_grad():
+                b_logprobs = agent.get_dist(b_obs).log_prob(b_actions).sum(1)
+                values = agent.get_value(b_obs).view(args.num_steps, args.num_envs)
+                next_value = agent.get_value(next_obs).view(-1)
+
+            # the other scripts' GAE: every done (timeouts too) ends the return, as in both reference trainers
+            values, no_truncation = values.cpu().numpy(), np.zeros((args.num_steps, args.num_envs), dtype=bool)
+            advantages, returns = compute_gae(rewards.cpu().numpy(), values, dones.cpu().numpy(), no_truncation,
+                                              no_truncation, next_value.cpu().numpy(), args.gamma, args.gae_lambda)
+            b_advantages = torch.from_numpy(advantages.reshape(-1)).to(device)
+            b_returns = torch.from_numpy(returns.reshape(-1)).to(device)
+            b_values = torch.from_numpy(values.reshape(-1)).to(device)
+
+            # Optimizing the policy and value network
+            mb_losses, mb_logratios = [], []
+            lr = torch.tensor(lr_now, dtype=torch.float64, device=device)  # a tensor: one graph for every rate
+            for epoch in range(args.update_epochs):
+                # one gather per epoch; the minibatches are then contiguous slices
+                b_inds = torch.randperm(args.batch_size, device=device)
+                batch = [t[b_inds] for t in (b_obs, b_actions, b_logprobs, b_advantages, b_returns, b_values)]
+                for start in range(0, args.batch_size, args.minibatch_size):
+                    minibatch = [t[start:start + args.minibatch_size] for t in batch]
+                    losses, logratio = update_step(minibatch, lr)
+                    mb_losses.append(losses)
+                    mb_logratios.append(logratio)
+                # CleanRL's early stop: the last minibatch's approx_kl
+                if args.target_kl is not None and ratio_stats(logratio, args.clip_coef)[1] > args.target_kl:
+                    break
+
+            # the iteration's means over its minibatches, and whether the parameters are finite, with one host sync
+            value_loss, policy_loss, entropy, finite_params = torch.cat(
+                [torch.stack(mb_losses).mean(0), flat_params.isfinite().all().view(1)]).tolist()
+            # minibatches are equal in size: the mean of their means is the mean over all their samples
+            old_approx_kl, approx_kl, clipfrac = torch.stack(
+                ratio_stats(torch.cat(mb_logratios), args.clip_coef)).tolist()
+            if not (finite_params and np.isfinite([value_loss, policy_loss, entropy]).all()):
+                raise FloatingPointError(
+                    f"non-finite loss or parameters at iteration {iteration} (global step {global_step}): value "
+                    f"{value_loss}, policy {policy_loss}, entropy {entropy}; the last good checkpoint, kept, is "
+                    f"{run.checkpoint_path} (iteration {run.last_checkpoint})")
+            sps = int((global_step - start_step) / (time.time() - start_time))
+            for tag, value in {"charts/learning_rate": lr_now, "charts/rpo_alpha": agent.rpo_alpha,
+                               "losses/value_loss": value_loss, "losses/policy_loss": policy_loss,
+                               "losses/entropy": entropy, "losses/old_approx_kl": old_approx_kl,
+                               "losses/approx_kl": approx_kl, "losses/clipfrac": clipfrac,
+                               "losses/explained_variance": explained_variance(values, returns),
+                               "charts/SPS": sps}.items():
+                writer.add_scalar(tag, value, global_step)
+
+            state = snapshot()
+            periodic = args.checkpoint_every and iteration % args.checkpoint_every == 0
+            if stop or periodic or iteration == args.num_iterations:
+                run.save(iteration, global_step, state, lr_now)
+            run.report_progress(iteration, global_step, sps, recent_returns)
+            if stop:
+                break
+
+        if not stop:  # the run's end; a signal here leaves it unfinished, and --resume does the end again
+            run.finish(global_step, state, lr_now)
+    finally:  # what was logged stays on disk, whatever ended the run
+        run.close()
+    if stop:
+        run.exit_interrupted()
+    return run.name
+
+
+# ======================================================================================================================
+# Above: all of PPO and RPO on batched worlds. Below: the machinery that is not the algorithm (argument checks and
+# --resume's merging, the run folder with its checkpoints, signals and logs, evaluation), and last the entry point.
+# ======================================================================================================================
+EXIT_INTERRUPTED = 75  # the exit status of a run stopped by SIGTERM/SIGINT after its checkpoint (EX_TEMPFAIL)
+# the flags --resume lets change: they do not change the experiment
+RESUMABLE_CHANGES = {"cuda", "track", "wandb_project_name", "wandb_entity", "capture_video", "compile", "runs_dir",
+                     "checkpoint_every", "resume", "save_model", "eval_episodes", "eval_model"}
+# what torch.load(weights_only=True) may build beyond tensors and plain values: numpy's arrays, scalars and dtypes
+# (checkpoints and models hold nothing else; a file that asks for more is refused, its code never run)
+NUMPY_GLOBALS = [np.ndarray, np.dtype, np.ndarray.__reduce__(np.zeros(1))[0], np.float64(0).__reduce__()[0],
+                 *{type(np.dtype(code)) for code in np.typecodes["AllFloat"] + np.typecodes["AllInteger"] + "?"}]
+
+
+@contextlib.contextmanager
+def exit_on(kinds, message):
+    """An exception of `kinds` inside becomes a one-line exit: "error: " and message(exception)."""
+    try:
+        yield
+    except kinds as e:
+        sys.exit(f"error: {message(e)}".replace("\n", " "))
+
+
+def check_args(args):
+    """Refuse bad settings with a one-line message, before anything is built."""
+    if args.env_id not in TASKS:
+        sys.exit(f"error: unknown task --env-id {args.env_id!r}; this script runs {' or '.join(TASKS)} (the other "
+                 "scripts run gymnasium's ids)")
+    if importlib.util.find_spec("mujoco_warp") is None:
+        sys.exit("error: rpo_continuous_batched.py needs mujoco-warp; fix: pip install \".[batched]\" (or pip install "
+                 "mujoco-warp)")
+    if args.dist not in DISTRIBUTIONS:
+        sys.exit(f"error: unknown --dist {args.dist!r}; choose one of {', '.join(DISTRIBUTIONS)}")
+    if args.rpo_alpha < 0:
+        sys.exit(f"error: --rpo-alpha must be >= 0 (got {args.rpo_alpha}); 0 is PPO, the paper's default is 0.5")
+    for name in ("num_envs", "num_steps", "num_minibatches", "update_epochs", "total_timesteps", "hidden"):
+        if getattr(args, name) < 1:
+            sys.exit(f"error: --{name.replace('_', '-')} must be >= 1 (got {getattr(args, name)})")
+    args.batch_size = args.num_envs * args.num_steps
+    if args.batch_size % args.num_minibatches:
+        sys.exit(f"error: --num-minibatches {args.num_minibatches} does not divide the batch of {args.batch_size} "
+                 "(num_envs x num_steps); pick a divisor, e.g. 2 for 4096 x 16")
+    args.minibatch_size = args.batch_size // args.num_minibatches
+    args.num_iterations = args.total_timesteps // args.batch_size
+    if args.num_iterations == 0:
+        sys.exit(f"error: --total-timesteps {args.total_timesteps} is less than one rollout of {args.batch_size} "
+                 "steps (num_envs x num_steps); raise it or lower --num-envs")
+    return args
+
+
+def parse_args():
+    """The command line's Args, checked. With --resume or --eval-model, the file's Args are the defaults, so
+    only the flags given change them; --resume refuses a change to the experiment (RESUMABLE_CHANGES aside)."""
+    args = tyro.cli(Args)
+    if args.resume or args.eval_model:
+        saved = load_file(checkpoint_file(args.resume) if args.resume else args.eval_model)["args"]
+        names = {f.name for f in dataclasses.fields(Args)}
+        defaults = Args(**{**{k: v for k, v in saved.items() if k in names},
+                           "resume": args.resume, "eval_model": args.eval_model})
+        args = tyro.cli(Args, default=defaults)
+        experiment = sorted(names - RESUMABLE_CHANGES) if args.resume else []
+        changed = [n for n in experiment if getattr(args, n) != getattr(defaults, n)]
+        if changed:
+            sys.exit(f"error: --resume cannot change {', '.join('--' + n.replace('_', '-') for n in changed)} "
+                     f"(the run has {', '.join(f'{n}={getattr(defaults, n)!r}' for n in changed)}); "
+                     "drop the flag, or start a new run")
+    return check_args(args)
+
+
+def compile_step(update_step, enabled):
+    """The minibatch step to run, said in one line: `update_step` (loss, gradient, clipping, Adam) as one
+    torch.compile graph, compiled at its first call, or eager: with --no-compile, without a C++ compiler (inductor
+    builds C++ on the CPU), or when compiling fails; that first call then runs eager. Compiled graphs are kept in
+    inductor's cache (TORCHINDUCTOR_CACHE_DIR), so the next run of the same shapes loads them."""
+    if not enabled:
+        print("update step: eager (--no-compile)", flush=True)
+        return update_step
+    if not (os.environ.get("CXX") or any(map(shutil.which, ("g++", "clang++", "c++", "cl")))):
+        print("update step: eager, as torch.compile needs a C++ compiler: install g++ or clang++ (or name one in "
+              "CXX), or pass --no-compile", flush=True)
+        return update_step
+    torch._dynamo.reset()  # this run's closure replaces an earlier run's (the entropy sweep runs several)
+    if hasattr(torch._dynamo.config, "trace_autograd_ops"):  # newer torch: autograd.grad inside the graph
+        torch._dynamo.config.trace_autograd_ops = True
+    torch._dynamo.config.specialize_float = False  # a float that changes (rpo_anneal's alpha) recompiles once only
+    torch._inductor.config.fallback_random = True  # RPO's z from torch's own generator, as in eager
+    compiled = torch.compile(update_step, fullgraph=True)  # fullgraph: a failed compile has run none of the step
+    from torch._dynamo.utils import counters
+    from torch._inductor.runtime.runtime_utils import cache_dir
+
+    def first_call(*inputs):
+        nonlocal step
+        start, hits = time.time(), counters["inductor"]["fxgraph_cache_hit"]
+        try:
+            result = compiled(*inputs)
+        except Exception as e:
+            first_line = (str(e).strip().splitlines() or [""])[0]
+            print(f"update step: eager, as compiling failed ({type(e).__name__}: {first_line})", flush=True)
+            step = update_step
+            return update_step(*inputs)
+        cached = "loaded from" if counters["inductor"]["fxgraph_cache_hit"] > hits else "saved in"
+        print(f"update step: compiled in {time.time() - start:.1f} s ({cached} the cache {cache_dir()}; "
+              "--no-compile runs eager)", flush=True)
+        step = compiled
+        return result
+
+    step = first_call
+    return lambda *inputs: step(*inputs)
+
+
+class Run:
+    """A run's folder and what it writes there (TensorBoard events, checkpoint.pt, model.pt), and the signals that
+    stop it. --resume continues the checkpoint's folder on the same step axis, with new episodes (simulators'
+    states are not in checkpoints) seeded by (seed, iteration)."""
+
+    def __init__(self, args):
+        self.args, self.stop, self.handlers, self.bar = args, [], {}, None
+        self.checkpoint = load_file(checkpoint_file(args.resume)) if args.resume else None
+        if self.checkpoint is None:
+            name = f"{args.env_id.replace('/', '-')}__{args.exp_name}__{args.seed}__{int(time.time())}"
+            self.dir, self.last_checkpoint, self.global_step, videos = os.path.join(args.runs_dir, name), None, 0, ""
+            self.reset_seed = args.seed
+        else:
+            self.dir = os.path.dirname(os.path.abspath(checkpoint_file(args.resume)))
+            self.last_checkpoint, self.global_step = self.checkpoint["iteration"], self.checkpoint["global_step"]
+            self.reset_seed = int(np.random.SeedSequence([args.seed, self.last_checkpoint + 1]).generate_state(1)[0])
+            videos = f"from_step_{self.global_step}"
+        self.name, self.checkpoint_path = os.path.basename(self.dir), os.path.join(self.dir, "checkpoint.pt")
+        self.start_iteration, self.video_dir = (self.last_checkpoint or 0) + 1, os.path.join(self.dir, "videos", videos)
+        # a checkpoint from before "finished" existed is finished at its last iteration
+        self.finished = self.checkpoint is not None and self.checkpoint.get("finished", self.start_iteration >
+                                                                            args.num_iterations)
+        if self.finished:
+            print(f"run {self.dir} is finished (global step {self.global_step}): nothing to resume", flush=True)
+
+    def open_writer(self):
+        """The TensorBoard writer (wandb mirrors it with --track), or a one-line exit. On a resume, TensorBoard's
+        purge hides the points a stopped run logged after its checkpoint."""
+        args = self.args
+        if args.track:  # before the writer, so that wandb mirrors its TensorBoard events
+            with exit_on(ImportError, lambda e: f"--track needs wandb ({e}); fix: pip install wandb"):
+                import wandb
+            wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
+                       config=vars(args), name=self.name, save_code=True)
+        with exit_on(ImportError, lambda e: f"logging needs tensorboard ({e}); fix: pip install tensorboard"):
+            from torch.utils.tensorboard import SummaryWriter
+        with exit_on(OSError, lambda e: f"cannot write the run folder {self.dir} ({e}); run from a writable "
+                                        "directory or pick one with --runs-dir"):
+            self.writer = SummaryWriter(self.dir, flush_secs=10,
+                                        purge_step=self.global_step + 1 if self.checkpoint else None)
+            if self.checkpoint is None:
+                self.writer.add_text("hyperparameters", "|param|value|\n|-|-|\n%s" % (
+                    "\n".join([f"|{key}|{value}|" for key, value in vars(args).items()])))
+            self.writer.flush()
+        return self.writer
+
+    def catch_signals(self):
+        """From now on a SIGTERM or SIGINT is appended to the list returned: the loop finishes its step, writes the
+        checkpoint and stops. A second one (a hung env step, say) exits at once, the last checkpoint kept."""
+        if threading.current_thread() is threading.main_thread():  # only the main thread may set handlers
+            self.handlers = {s: signal.signal(s, self.on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+        return self.stop
+
+    def on_signal(self, signum, frame):
+        if self.stop:
+            os.write(2, f"second signal {signum}: stopping at once, the last checkpoint is kept\n".encode())
+            raise SystemExit(128 + signum)
+        self.stop.append(signum)
+
+    def start(self, agent, adam, state, lr):
+        """Training starts: a new run's first checkpoint (or a one-line exit), and on a terminal tqdm's bar."""
+        self.agent, self.adam, self.start_time = agent, adam, time.time()
+        if self.checkpoint is None:
+            self.save(0, 0, state, lr)
+        if sys.stderr.isatty():  # without tqdm, or not on a terminal: report_progress prints lines
+            with contextlib.suppress(ImportError):
+                from tqdm import tqdm
+
+                self.bar = tqdm(total=self.args.num_iterations * self.args.batch_size, initial=self.global_step,
+                                unit="step", unit_scale=True, dynamic_ncols=True)
+
+    def save(self, iteration, global_step, state, lr, finished=False):
+        """checkpoint.pt: the state after `iteration`, `state` the `snapshot` of when the agent last changed."""
+        try:
+            save_atomically({"args": vars(self.args), "iteration": iteration, "global_step": global_step,
+                             "finished": finished, "learning_rate": lr, "rpo_alpha": self.agent.rpo_alpha,
+                             "agent": self.agent.state_dict(), "adam": self.adam, **state}, self.checkpoint_path)
+            self.last_checkpoint = iteration
+        except Exception as e:
+            if self.last_checkpoint is None:  # a full disk, say: before any training
+                sys.exit(f"error: cannot write the checkpoint {self.checkpoint_path} ({e}); free space or pick "
+                         "--runs-dir")
+            print(f"warning: checkpoint of iteration {iteration} not written ({type(e).__name__}: {e}); training "
+                  f"goes on, the last one written is of iteration {self.last_checkpoint}", file=sys.stderr, flush=True)
+
+    def report_progress(self, iteration, global_step, sps, recent_returns):
+        """The bar's step, steps/s and recent return; without a bar, a line every 10 iterations and at the end."""
+        recent, n = f"{np.mean(recent_returns):.1f}" if recent_returns else "-", self.args.num_iterations
+        if self.bar is not None:
+            self.bar.update(global_step - self.bar.n)
+            self.bar.set_postfix_str(f"SPS={sps} return={recent}", refresh=False)
+        elif iteration % 10 == 0 or iteration == n:
+            left = (time.time() - self.start_time) / (iteration - self.start_iteration + 1) * (n - iteration)
+            print(f"iteration {iteration}/{n} global_step={global_step} SPS={sps} return(last 10)={recent} "
+                  f"left={left / 60:.1f} min", flush=True)
+
+    def finish(self, global_step, state, lr):
+        """The run's end: model.pt with --save-model, the evaluation, a checkpoint that says "finished". A signal
+        stops the evaluation, and then neither it nor "finished" is written: --resume does the end again."""
+        args, agent = self.args, self.agent
+        episodes = args.eval_episodes if args.eval_episodes is not None else 10 * args.save_model
+        if args.save_model:
+            save_atomically({"args": vars(args), "obs_dim": agent.actor_mean[0].in_features, "action_dim":
+                             agent.actor_logstd.shape[1], "agent": agent.state_dict()},
+                            os.path.join(self.dir, "model.pt"))
+        device = agent.actor_logstd.device
+        returns = evaluate(agent, args, episodes, args.seed, device, self.stop) if episodes else []
+        if not self.stop:
+            if returns:
+                self.writer.add_scalar("eval/episodic_return", np.mean(returns), global_step)
+                print(f"eval: mean return {np.mean(returns):.3f} over {episodes} episodes: "
+                      f"{' '.join(f'{r:.3f}' for r in returns)}", flush=True)
+            self.save(args.num_iterations, global_step, state, lr, finished=True)
+
+    def close(self):
+        """Close the logs, so that all the run wrote is on disk, then put the signal handlers back."""
+        if self.bar is not None:
+            self.bar.close()
+        self.writer.close()
+        if self.args.track:
+            import wandb
+
+            wandb.finish()
+        for s, handler in self.handlers.items():  # last: a signal during the teardown still exits EXIT_INTERRUPTED
+            signal.signal(s, handler)
+
+    def exit_interrupted(self):
+        """A run stopped by a signal says how to continue, and exits with EXIT_INTERRUPTED."""
+        print(f"stopped by signal {self.stop[0]}: checkpoint of iteration {self.last_checkpoint} in "
+              f"{self.checkpoint_path}; continue with --resume {self.dir}", file=sys.stderr, flush=True)
+        raise SystemExit(EXIT_INTERRUPTED)
+
+
+def checkpoint_file(path):
+    """A checkpoint's file: `path` itself, or a run folder's `checkpoint.pt`."""
+    return os.path.join(path, "checkpoint.pt") if os.path.isdir(path) else path
+
+
+def load_file(path):
+    """A checkpoint or model.pt, built from tensors, numpy arrays and plain values only (a file that asks for more
+    is refused: unpickling it could run code), or a one-line exit."""
+    try:
+        with torch.serialization.safe_globals(NUMPY_GLOBALS):
+            return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:
+        text = str(e)
+        if "Weights only load failed" in text:  # the line before the advice says what it asks for
+            reason = text.split("Check the documentation")[0].strip().splitlines()[-1].split(". Please use")[0]
+            sys.exit(f"error: refusing {path}: it holds more than tensors, arrays and plain values "
+                     f"({reason.replace('WeightsUnpickler error:', '').strip().rstrip('.')}), and loading it could "
+                     "run code; give a checkpoint.pt or model.pt that these scripts wrote")
+        sys.exit(f"error: cannot read {path} ({type(e).__name__}: {' '.join(text.split())}); give a checkpoint.pt, "
+                 "model.pt or run folder")
+
+
+def save_atomically(obj, path):
+    """torch.save into a temporary file, then rename it: a crash while writing leaves the previous file intact."""
+    tmp = f"{path}.tmp"
+    try:
+        with open(tmp, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if os.path.isfile(tmp):
+            os.remove(tmp)
+
+
+def snapshot():
+    """The state of every random-number generator, for the checkpoints. The worlds' own are not kept: a resumed run
+    starts new episodes, its resets drawn from (seed, iteration)."""
+    return {"rng": {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state(),
+                    "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_initialized() else None}}
+
+
+def restore_training(checkpoint, agent, adam):
+    """Put the agent, Adam, alpha and the random-number generators back as `checkpoint` has them; returns its
+    learning rate."""
+    agent.load_state_dict(checkpoint["agent"])
+    for name, value in checkpoint["adam"].items():
+        adam[name].copy_(value)
+    agent.rpo_alpha = checkpoint["rpo_alpha"]
+    rng = checkpoint["rng"]
+    random.setstate(rng["python"])
+    np.random.set_state(rng["numpy"])
+    torch.set_rng_state(rng["torch"])
+    if rng["cuda"] is not None and torch.cuda.is_initialized():
+        torch.cuda.set_rng_state_all(rng["cuda"])
+    return checkpoint["learning_rate"]
+
+
+def evaluate(agent, args, episodes, seed, device, stop=()):
+    """Returns of `episodes` episodes of the mean action, one per world of a new batch reset from `seed`."""
+    envs = make_envs(args.env_id, episodes, seed, device)
+    obs, returns = envs.reset(), torch.zeros(episodes, device=device)  # the first step resets every world
+    finished = torch.zeros(episodes, dtype=torch.bool, device=device)
+    while not finished.all() and not stop:
+        with torch.inference_mode():
+            obs, _, done, (episode_return, _) = envs.step(agent.get_dist(obs).mean)
+        returns = torch.where(done & ~finished, episode_return, returns)
+        finished |= done
+    return returns.tolist() if not stop else []
+
+
+def evaluate_saved(args):
+    """--eval-model: evaluate a saved model.pt for --eval-episodes (default 10) and print the returns."""
+    saved = load_file(args.eval_model)
+    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
+    agent = Agent(saved["obs_dim"], saved["action_dim"], args.dist, args.rpo_alpha, args.hidden).to(device)
+    with exit_on(RuntimeError, lambda e: f"cannot evaluate {args.eval_model} on {args.env_id} ({e}); is it the task "
+                                         "it was trained on?"):
+        agent.load_state_dict(saved["agent"])
+        returns = evaluate(agent, args, args.eval_episodes or 10, args.seed, device)
+    print(f"eval {args.eval_model} on {args.env_id}, seed {args.seed}: mean return {np.mean(returns):.3f} "
+          f"over {len(returns)} episodes: {' '.join(f'{r:.3f}' for r in returns)}", flush=True)
+    return returns
+
+
+if __name__ == "__main__":
+    args = parse_args()
+    with exit_on(FloatingPointError, str):
+        evaluate_saved(args) if args.eval_model else train(args)

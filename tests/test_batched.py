@@ -1,0 +1,398 @@
+"""rpo_continuous_batched.py: IsaacGym's Cartpole and BallBalance on batched MuJoCo Warp worlds, checked against the
+spec (../shared/specs/isaacgym-tasks.md) and against mujoco's own step; its training, PPO at alpha 0, resume."""
+
+import math
+import random
+import signal
+import subprocess
+import sys
+import time
+
+import mujoco
+import numpy as np
+import pytest
+import torch
+
+from conftest import ROOT, load_script, read_scalars, run_dirs, run_script
+
+pytest.importorskip("mujoco_warp")
+SCRIPT = "rpo_continuous_batched.py"
+B = load_script(SCRIPT)
+# a few iterations of every part of the loop, eager (compiling has its own tests)
+TINY = ["--num-envs", "32", "--num-steps", "16", "--num-minibatches", "2", "--update-epochs", "2", "--no-compile"]
+
+
+def steps(env, action, n):
+    for _ in range(n):
+        out = env.step(torch.full((env.num_envs, env.action_dim), float(action)))
+    return out
+
+
+# Cartpole (spec section 2)
+
+def test_cartpole_first_step_resets_every_world_into_the_spec_ranges():
+    env = B.Cartpole(256, seed=1, device="cpu")
+    assert torch.equal(env.reset(), torch.zeros(256, 4))  # IsaacGym's reset(): the zero buffer
+    obs, reward, done, _ = env.step(torch.zeros(256, 1))
+    assert not done.any() and (env.progress == 0).all()
+    assert (obs[:, [0, 2]].abs() <= 0.1).all() and (obs[:, [1, 3]].abs() <= 0.25).all()
+    assert obs[:, [0, 2]].abs().max() > 0.09 and obs[:, [1, 3]].abs().max() > 0.24  # the whole ranges
+    assert obs[:, 0].std() > 0.03 and abs(np.corrcoef(obs[:, 0], obs[:, 2])[0, 1]) < 0.2  # per world and state
+
+
+def test_cartpole_reward_is_the_spec_formula():
+    env = B.Cartpole(64, seed=2, device="cpu")
+    env.step(torch.zeros(64, 1))
+    env.qpos[:, 0], env.qpos[:, 1] = torch.linspace(-1, 1, 64), torch.linspace(-0.5, 0.5, 64)
+    env.qvel[:, 0], env.qvel[:, 1] = torch.linspace(2, -2, 64), torch.linspace(-1, 3, 64)
+    obs, reward, done, _ = env.step(torch.linspace(-0.2, 0.2, 64)[:, None])
+    x_dot, theta, theta_dot = env.qvel[:, 0], env.qpos[:, 1], env.qvel[:, 1]  # unclipped, as the reward sees them
+    assert not done.any() and obs[:, 3].abs().max() > 2
+    assert torch.allclose(reward, 1 - theta ** 2 - 0.01 * x_dot.abs() - 0.005 * theta_dot.abs(), atol=1e-6)
+    env.qpos.zero_()
+    env.qvel.zero_()
+    _, reward, _, _ = env.step(torch.zeros(64, 1))
+    assert torch.allclose(reward, torch.ones(64), atol=1e-4)  # upright and still: the maximum, 1
+
+
+def test_cartpole_force_is_400_newtons_times_the_clamped_action():
+    env = B.Cartpole(3, seed=3, device="cpu")
+    env.step(torch.zeros(3, 1))
+    env.step(torch.tensor([[0.5], [2.0], [-7.0]]))
+    assert torch.allclose(env.ctrl[:, 0], torch.tensor([0.5, 1.0, -1.0]))
+    assert B.mujoco.MjModel.from_xml_string(B.CARTPOLE_XML).actuator_gear[0, 0] == 400
+
+
+def test_cartpole_failure_pays_minus_two_and_resets_on_the_next_step_only_there():
+    env = B.Cartpole(64, seed=4, device="cpu")
+    env.step(torch.zeros(64, 1))
+    env.qpos[5, 0], env.qpos[9, 1] = 3.5, 1.7  # beyond |x| 3, beyond |theta| pi/2
+    obs, reward, done, (returns, lengths) = env.step(torch.zeros(64, 1))
+    assert reward[5] == reward[9] == -2.0 and done[5] and done[9] and done.sum() == 2
+    assert obs[5, 0] > 3.0 and obs[9, 2] > 1.6 and returns[5] < 0  # the terminal observations, their returns
+    assert (reward[done.logical_not()] > 0.9).all()
+    obs, reward, done, _ = env.step(torch.ones(64, 1))
+    assert env.progress[5] == env.progress[9] == 0 and obs[5, 0].abs() <= 0.1 and not done.any()
+    assert (env.progress[[i for i in range(64) if i not in (5, 9)]] == 2).all()
+
+
+def test_cartpole_observations_are_clipped_but_not_the_reward():
+    env = B.Cartpole(2, seed=5, device="cpu")
+    env.step(torch.zeros(2, 1))
+    env.qvel[0, 1] = 40.0
+    obs, reward, _, _ = env.step(torch.zeros(2, 1))
+    assert obs[0, 3] == 5.0 and reward[0] < 1 - 0.005 * 30
+
+
+def test_cartpole_episodes_are_500_steps():
+    env = B.Cartpole(4, seed=6, device="cpu")
+    lengths, ends, returns = [], [], []
+    for k in range(1, 1100):
+        env.qpos.zero_()  # held upright: only the timeout ends an episode
+        env.qvel.zero_()
+        _, _, done, (episode_return, length) = env.step(torch.zeros(4, 1))
+        if done.any():
+            lengths, returns = lengths + length[done].tolist(), returns + episode_return[done].tolist()
+            ends.append(k)
+    assert lengths[:8] == [500] * 8 and ends[:2] == [500, 1000]  # the first step (a reset) counts, as in IsaacGym
+    assert all(499 < r <= 500 for r in returns)
+
+
+def test_cartpole_batched_step_is_mujocos():
+    env = B.Cartpole(8, seed=7, device="cpu")
+    env.step(torch.zeros(8, 1))
+    start_q, start_v = env.qpos.double().numpy().copy(), env.qvel.double().numpy().copy()
+    actions = torch.linspace(-0.02, 0.02, 8)[:, None]  # small: no world fails (a reset would overwrite it)
+    for _ in range(10):
+        assert not env.step(actions)[2].any()
+    model = mujoco.MjModel.from_xml_string(B.CARTPOLE_XML)
+    data = mujoco.MjData(model)
+    for w in range(8):
+        data.qpos[:], data.qvel[:], data.ctrl[:] = start_q[w], start_v[w], actions[w].item()
+        for _ in range(20):  # 10 control steps of 2 substeps
+            mujoco.mj_step(model, data)
+        assert np.abs(data.qpos - env.qpos[w].numpy()).max() < 1e-3, w
+
+
+# BallBalance (spec section 3)
+
+@pytest.fixture(scope="module")
+def ball_balance():
+    env = B.BallBalance(128, seed=8, device="cpu")
+    return env, env.step(torch.zeros(128, 3))
+
+
+def test_ball_balance_model_is_the_spec_s():
+    model = mujoco.MjModel.from_xml_string(B.ball_balance_xml())
+    assert (model.nq, model.nv, model.nu, model.neq) == (20, 18, 3, 3)
+    assert np.allclose(model.body_mass[1:], [1.5708, 0.4859, 0.4859, 0.4859, 0.4859, 0.4859, 0.4859, 0.83776][:1] +
+                       [0.4859] * 6 + [0.83776], atol=1e-4)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    for j, yaw in enumerate((0, 120, 240)):
+        lower = model.body(f"lower_leg{j}").id
+        foot = data.xpos[lower] + data.xmat[lower].reshape(3, 3) @ [0, 0, 0.18]
+        t = math.radians(yaw)
+        assert np.allclose(foot, [0.4 * math.cos(t), 0.4 * math.sin(t), 0.02], atol=1e-4)
+        hip = model.joint(f"hip{j}").id
+        assert np.allclose(data.xaxis[hip], [-math.sin(t), math.cos(t), 0], atol=1e-5)  # tangential
+        assert np.allclose(np.degrees(model.jnt_range[hip]), [-45, 45])
+        assert np.allclose(np.degrees(model.jnt_range[model.joint(f"knee{j}").id]), [-70, 90])
+    assert np.allclose(model.actuator_gainprm[:, 0], 4000) and np.allclose(model.actuator_biasprm[:, 2], -100)
+
+
+def test_ball_balance_resets_draw_the_ball_in_the_spec_ranges(ball_balance):
+    env, (obs, reward, done, _) = ball_balance
+    assert not done.any() and (env.progress == 1).all()
+    assert torch.allclose(env.qpos[:, 2], torch.tensor(0.5585), atol=1e-3)  # the tray, level, at rest
+    ball, velocity = env.qpos[:, 13:16], env.qvel[:, 12:15]  # after one 0.01 s step of falling
+    radius = ball[:, :2].norm(dim=1)
+    assert radius.min() >= 0.0009 and radius.max() <= 0.5 and radius.max() > 0.45
+    assert ball[:, 2].min() > 1.0 - 0.06 and ball[:, 2].max() <= 2.0 and ball[:, 2].max() > 1.9
+    assert torch.allclose(velocity[:, 2], torch.tensor(-5.0 - 9.81 * 0.01), atol=1e-3)
+    horizontal = velocity[:, :2]
+    assert horizontal.norm(dim=1).max() <= 5.0 and horizontal.norm(dim=1).max() > 3.0
+    assert ((horizontal * ball[:, :2]).sum(1) <= 1e-6).all()  # toward the tray's axis
+    assert (reward > 0.04).all() and (reward < 0.2).all()  # the spec: about 0.05-0.13 after a reset
+
+
+def test_ball_balance_reward_is_the_spec_formula(ball_balance):
+    env, _ = ball_balance
+    _, reward, _, _ = env.step(torch.zeros(128, 3))
+    ball, velocity = env.qpos[:, 13:16], env.qvel[:, 12:15]  # unclipped, as the reward sees them
+    expected = 1 / (1 + (ball - torch.tensor([0, 0, 0.7])).norm(dim=1)) / (1 + velocity.norm(dim=1))
+    assert torch.allclose(reward, expected, atol=1e-6)
+    rest = B.BallBalance(2, seed=9, device="cpu")
+    rest.step(torch.zeros(2, 3))
+    rest.qpos[:, 13:16], rest.qvel[:, 12:18] = torch.tensor([0.0, 0.0, 0.67]), 0.0
+    _, reward, _, _ = steps(rest, 0.0, 100)  # the ball settles at the tray's centre
+    assert torch.allclose(reward, torch.tensor(0.970), atol=0.003)  # the spec's reference
+
+
+def test_ball_balance_sensors_read_the_legs_wrench_on_the_tray():
+    env = B.BallBalance(2, seed=10, device="cpu")
+    env.step(torch.zeros(2, 3))
+    for _ in range(50):
+        env.qpos[:, 13:16], env.qvel[:, 12:18] = torch.tensor([3.0, 3.0, 0.3]), 0.0  # the ball away, at rest
+        obs, _, _, _ = env.step(torch.zeros(2, 3))
+    force = obs[0, 12:15] * 20
+    assert torch.allclose(force, torch.tensor([0, 0, 1.5708 * 9.81]), atol=0.02)  # the tray's weight, held up
+    for j, t in enumerate((0.0, 2 * math.pi / 3, 4 * math.pi / 3)):
+        s = torch.tensor([0.4 * math.cos(t), 0.4 * math.sin(t), 0.0])
+        assert torch.allclose(obs[0, 15 + 3 * j:18 + 3 * j] * 20, torch.cross(force, s, dim=0), atol=0.02), j
+
+
+def test_ball_balance_actions_move_the_knee_targets_within_their_limits():
+    env = B.BallBalance(3, seed=11, device="cpu")
+    env.step(torch.ones(3, 3))  # a reset step: its action has no effect
+    assert torch.equal(env.targets, torch.zeros(3, 3))
+    env.step(torch.tensor([[0.5, -0.25, 3.0]] * 3))
+    assert torch.allclose(env.targets[0], torch.tensor([0.1, -0.05, 0.2]))  # 0.2 rad per unit, clamped to 1
+    steps(env, 1.0, 20)
+    assert torch.allclose(env.targets, torch.tensor(math.radians(90)))
+    steps(env, -1.0, 30)
+    assert torch.allclose(env.targets, torch.tensor(math.radians(-70)))
+    assert torch.equal(env.ctrl, env.targets)
+
+
+def test_ball_balance_ends_when_the_ball_falls_and_resets_only_there():
+    env = B.BallBalance(8, seed=12, device="cpu")
+    env.step(torch.zeros(8, 3))
+    env.step(torch.ones(8, 3))
+    env.qpos[3, 13:16] = torch.tensor([2.0, 0.0, 0.12])  # world 3's ball on the floor
+    _, _, done, (returns, lengths) = env.step(torch.ones(8, 3))
+    assert done[3] and done.sum() == 1 and lengths[3] == 3
+    targets_before = env.targets.clone()
+    _, _, done, _ = env.step(torch.ones(8, 3))
+    assert env.progress[3] == 1 and (env.progress[torch.arange(8) != 3] == 4).all()
+    assert env.qpos[3, 15] > 0.9 and torch.equal(env.targets[3], torch.zeros(3))  # a fresh ball; targets back to 0
+    assert torch.allclose(env.targets[0], (targets_before[0] + 0.2).clamp(max=math.radians(90)))
+
+
+def test_ball_balance_episodes_are_499_steps():
+    env = B.BallBalance(2, seed=13, device="cpu")
+    ends = []
+    for k in range(1, 1000):
+        env.qpos[:, 13:16], env.qvel[:, 12:18] = torch.tensor([0.0, 0.0, 0.67]), 0.0  # never falls
+        _, _, done, (_, length) = env.step(torch.zeros(2, 3))
+        if done.any():
+            ends.append((k, length[0].item()))
+    assert ends == [(499, 499), (998, 499)]
+
+
+def test_ball_balance_batched_step_is_mujocos_without_the_ball():
+    env = B.BallBalance(4, seed=14, device="cpu")
+    env.step(torch.zeros(4, 3))
+    env.qpos[:, 13:16], env.qvel[:, 12:18] = torch.tensor([3.0, 3.0, 0.3]), 0.0
+    start_q, start_v = env.qpos.double().numpy().copy(), env.qvel.double().numpy().copy()
+    actions = torch.tensor([[0.3, -0.2, 0.1], [0.0, 0.0, 0.0], [-0.4, 0.4, 0.0], [0.2, 0.2, 0.2]])
+    for _ in range(5):
+        env.step(actions)
+    model = mujoco.MjModel.from_xml_string(B.ball_balance_xml())
+    data = mujoco.MjData(model)
+    for w in range(4):
+        data.qpos[:], data.qvel[:] = start_q[w], start_v[w]
+        for k in range(1, 6):
+            data.ctrl[:] = np.clip(0.2 * k * actions[w].numpy(), math.radians(-70), math.radians(90))
+            for _ in range(4):
+                mujoco.mj_step(model, data)
+        # float32 here, float64 there, on a stiff closed loop whose tray moves decimetres
+        assert np.abs(data.qpos[:13] - env.qpos[w, :13].numpy()).max() < 1e-2, w
+
+
+@pytest.mark.parametrize("task", ["Cartpole", "BallBalance"])
+def test_same_seed_same_rollout_another_seed_another(task):
+    def rollout(seed):
+        env = B.TASKS[task](16, seed, "cpu")
+        return torch.stack([env.step(torch.full((16, env.action_dim), math.sin(k)))[0] for k in range(30)])
+
+    first = rollout(4)
+    assert torch.equal(first, rollout(4)) and not torch.equal(first, rollout(5))
+
+
+# the script
+
+TAGS = {"charts/episodic_return", "charts/episodic_length", "charts/learning_rate", "charts/rpo_alpha",
+        "charts/SPS", "losses/value_loss", "losses/policy_loss", "losses/entropy", "losses/old_approx_kl",
+        "losses/approx_kl", "losses/clipfrac", "losses/explained_variance"}
+
+
+@pytest.mark.parametrize("task", ["Cartpole", "BallBalance"])
+def test_a_short_run_writes_the_usual_tags(task, tmp_path):
+    result = run_script(SCRIPT, "--env-id", task, *TINY, "--total-timesteps", str(32 * 16 * 3), "--save-model",
+                        "--eval-episodes", "3", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr[-3000:]
+    (run_dir,) = run_dirs(tmp_path / "runs")
+    scalars = read_scalars(run_dir)
+    assert TAGS <= set(scalars) and "eval/episodic_return" in scalars
+    assert [s for s, _ in scalars["charts/rpo_alpha"]] == [512, 1024, 1536]
+    assert {v for _, v in scalars["charts/rpo_alpha"]} == {0.5}
+    assert np.allclose([v for _, v in scalars["charts/learning_rate"]], 0.0026)  # no annealing
+    lengths = [v for _, v in scalars["charts/episodic_length"]]
+    assert lengths and max(lengths) <= (500 if task == "Cartpole" else 499)
+    again = run_script(SCRIPT, "--eval-model", str(run_dir / "model.pt"), "--eval-episodes", "3", cwd=tmp_path)
+    assert again.returncode == 0 and f"mean return {scalars['eval/episodic_return'][0][1]:.3f}" in again.stdout
+
+
+def train_in_process(tmp_path, monkeypatch=None, **fields):
+    args = B.check_args(B.Args(**{"num_envs": 32, "num_steps": 16, "num_minibatches": 2, "update_epochs": 2,
+                                  "compile": False, "total_timesteps": 32 * 16 * 3,
+                                  "runs_dir": str(tmp_path / "runs"), **fields}))
+    return read_scalars(tmp_path / "runs" / B.train(args))
+
+
+def test_alpha_acts_only_through_the_update_s_perturbation_and_zero_is_ppo(tmp_path, monkeypatch):
+    ppo = train_in_process(tmp_path / "ppo", rpo_alpha=0.0)
+    rpo = train_in_process(tmp_path / "rpo", rpo_alpha=0.5)
+    get_dist = B.Agent.get_dist
+    monkeypatch.setattr(B.Agent, "get_dist", lambda self, x, perturb=False: get_dist(self, x, False))
+    unperturbed = train_in_process(tmp_path / "off", rpo_alpha=0.5)
+    losses = [t for t in TAGS if t.startswith("losses/")]
+    assert all(ppo[t] == unperturbed[t] for t in losses)  # alpha changes nothing but the perturbation
+    assert rpo["losses/approx_kl"] != ppo["losses/approx_kl"]  # which does act in the update
+    first = 32 * 16  # the first rollout, before any update: the same actions whatever alpha
+    assert [v for s, v in rpo["charts/episodic_return"] if s <= first] == \
+        [v for s, v in ppo["charts/episodic_return"] if s <= first]
+
+
+def test_bad_input_is_one_line(tmp_path):
+    for flags, expected in ((["--env-id", "Ant"], "unknown task --env-id 'Ant'"),
+                            (["--num-envs", "33", "--num-steps", "1"], "does not divide the batch of 33"),
+                            (["--total-timesteps", "100"], "is less than one rollout")):
+        result = run_script(SCRIPT, *flags, cwd=tmp_path)
+        assert result.returncode == 1 and expected in result.stderr and len(result.stderr.strip().splitlines()) == 1
+
+
+def test_missing_mujoco_warp_is_one_line_naming_the_fix(tmp_path):
+    hide = tmp_path / "hide"
+    hide.mkdir()
+    (hide / "sitecustomize.py").write_text(
+        "import importlib.util, sys\n_find = importlib.util.find_spec\n"
+        "importlib.util.find_spec = lambda name, *a: None if name == 'mujoco_warp' else _find(name, *a)\n")
+    result = run_script(SCRIPT, cwd=tmp_path, env={"PYTHONPATH": str(hide)})
+    assert result.returncode == 1 and 'pip install ".[batched]"' in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+
+
+def test_sigterm_then_resume_continues_the_run(tmp_path):
+    flags = [*TINY, "--total-timesteps", str(32 * 16 * 40), "--checkpoint-every", "3"]
+    proc = subprocess.Popen([sys.executable, str(ROOT / SCRIPT), *flags], cwd=tmp_path, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 300
+    while time.time() < deadline:
+        found = list((tmp_path / "runs").glob("*/checkpoint.pt"))
+        if found and B.load_file(found[0])["iteration"] >= 6:
+            break
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == B.EXIT_INTERRUPTED, stderr
+    (run_dir,) = run_dirs(tmp_path / "runs")
+    stopped = B.load_file(run_dir / "checkpoint.pt")
+    assert 6 <= stopped["iteration"] < 40 and stopped["global_step"] == 512 * stopped["iteration"]
+    resumed = run_script(SCRIPT, "--resume", str(run_dir), cwd=tmp_path)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    scalars = read_scalars(run_dir)
+    assert [s for s, _ in scalars["charts/rpo_alpha"]] == [512 * i for i in range(1, 41)]
+    assert B.load_file(run_dir / "checkpoint.pt")["iteration"] == 40
+    changed = run_script(SCRIPT, "--resume", str(run_dir), "--learning-rate", "0.1", cwd=tmp_path)
+    assert changed.returncode == 1 and "--resume cannot change --learning-rate" in changed.stderr
+
+
+def test_resume_restores_the_agent_adam_and_generators_before_the_worlds_reset(tmp_path, monkeypatch):
+    make_envs = B.make_envs
+
+    def signalling_envs(*a):  # SIGTERM in the rollout of iteration 4
+        envs, calls = make_envs(*a), []
+        step = envs.step
+
+        def signalling_step(actions):
+            calls.append(1)
+            if len(calls) == 3 * 16 + 5:
+                signal.raise_signal(signal.SIGTERM)
+            return step(actions)
+
+        envs.step = signalling_step
+        return envs
+
+    monkeypatch.setattr(B, "make_envs", signalling_envs)
+    with pytest.raises(SystemExit) as stopped:
+        train_in_process(tmp_path, total_timesteps=32 * 16 * 8)
+    assert stopped.value.code == B.EXIT_INTERRUPTED
+    (run_dir,) = run_dirs(tmp_path / "runs")
+    saved = B.load_file(run_dir / "checkpoint.pt")
+    assert saved["iteration"] == 3
+    seen = {}
+
+    class RecordingAgent(B.Agent):
+        def __init__(self, *a, **k):
+            super().__init__(*a, **k)
+            seen["agent"] = self
+
+    class Checked(Exception):
+        pass
+
+    def checking_envs(env_id, num_envs, seed, device):
+        envs = make_envs(env_id, num_envs, seed, device)
+
+        def checked_reset():
+            for name, value in saved["agent"].items():
+                assert torch.equal(seen["agent"].state_dict()[name], value), name
+            for name, value in saved["adam"].items():
+                assert torch.equal(seen["adam"][name], value), name
+            assert random.getstate() == saved["rng"]["python"]
+            assert torch.equal(torch.get_rng_state(), saved["rng"]["torch"])
+            assert all(np.array_equal(a, b) for a, b in zip(np.random.get_state(), saved["rng"]["numpy"]))
+            assert seed != 1  # new episodes, drawn from (seed, iteration)
+            raise Checked
+
+        envs.reset = checked_reset
+        return envs
+
+    adam_state = B.adam_state
+    monkeypatch.setattr(B, "adam_state", lambda flat: seen.setdefault("adam", adam_state(flat)))
+    monkeypatch.setattr(B, "Agent", RecordingAgent)
+    monkeypatch.setattr(B, "make_envs", checking_envs)
+    monkeypatch.setattr(sys, "argv", [SCRIPT, "--resume", str(run_dir)])
+    with pytest.raises(Checked):
+        B.train(B.parse_args())
