@@ -33,10 +33,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from benchmarks.common import ROOT, SCRIPTS  # noqa: E402
+from benchmarks.common import BATCHED, ROOT, SCRIPTS  # noqa: E402
 
 PAPER_SEEDS = 10  # the paper runs every experiment with 10 seeds
 PAPER_STEPS = 8_000_000  # Table 3 and the DeepMind Control figures: 8M timesteps
+PRESET_STEPS = {"isaacgym": 100_000_000}  # figure 8: 100M timesteps a run
 
 
 @dataclass(frozen=True)
@@ -63,6 +64,7 @@ PPO, RPO = Method("ppo", "ppo_continuous.py"), Method("rpo", "rpo_continuous.py"
 RAD = Method("rad", "rad_drac_ppo.py", ("--method", "rad"))
 DRAC = Method("drac", "rad_drac_ppo.py", ("--method", "drac"))
 RPO_ANNEAL = Method("rpo_anneal", "rpo_anneal.py")
+PPO_BATCHED, RPO_BATCHED = Method("ppo_batched", BATCHED, ("--rpo-alpha", "0")), Method("rpo_batched", BATCHED)
 
 
 def entropy(coef):
@@ -78,7 +80,7 @@ def with_dist(method, dist):
 
 
 # every method a preset or --methods can name
-METHODS = {m.label: m for m in [PPO, RPO, RAD, DRAC, RPO_ANNEAL]}
+METHODS = {m.label: m for m in [PPO, RPO, RAD, DRAC, RPO_ANNEAL, PPO_BATCHED, RPO_BATCHED]}
 METHODS.update({m.label: m for m in [entropy(c) for c in (0.0, 0.01, 0.05, 0.5, 1.0, 10.0)]})
 METHODS.update({m.label: m for m in [rpo_alpha(a) for a in (0.001, 0.01, 0.1, 0.5, 1, 3, 10, 100, 1000)]})
 METHODS.update({m.label: m for m in [with_dist(b, d) for b in (PPO, RPO) for d in ("normal", "laplace", "gumbel")]})
@@ -131,6 +133,8 @@ PRESETS = {
     "dists": ("figures 5, 16-19: Gaussian, Laplace and Gumbel, each with (RPO) and without (PPO) perturbation",
               [f"{b}_{d}" for b in ("ppo", "rpo") for d in ("normal", "laplace", "gumbel")],
               GYM + ["HalfCheetah-v4", "Hopper-v4", "Walker2d-v4", "Ant-v4", "AntBulletEnv-v0", "HopperBulletEnv-v0"]),
+    "isaacgym": ("figure 8: IsaacGym's Cartpole and BallBalance on batched MuJoCo Warp worlds, PPO vs RPO, 100M steps",
+                 ["ppo_batched", "rpo_batched"], ["Cartpole", "BallBalance"]),
 }
 
 
@@ -323,7 +327,7 @@ def parse_args(argv):
     parser.add_argument("--env-ids", nargs="+", default=[], help="tasks (with --preset: keep only these)")
     parser.add_argument("--preset", choices=sorted(PRESETS), help="a paper experiment: its methods and tasks")
     parser.add_argument("--seeds", type=int, default=PAPER_SEEDS, help="seeds 1..N (default: the paper's 10)")
-    parser.add_argument("--total-timesteps", type=int, default=PAPER_STEPS, help="steps per run (default 8M)")
+    parser.add_argument("--total-timesteps", type=int, help="steps per run (default 8M; --preset isaacgym: 100M)")
     parser.add_argument("--out", default="runs", help="the folder every run, log and marker goes to")
     parser.add_argument("--backend", choices=["local", "ray"], default="local")
     parser.add_argument("--workers", type=int, default=os.cpu_count(), help="jobs at once (default: the cores)")
@@ -331,6 +335,8 @@ def parse_args(argv):
     parser.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
     args = parser.parse_args(argv)
     args.extra = extra
+    if args.total_timesteps is None:
+        args.total_timesteps = PRESET_STEPS.get(args.preset, PAPER_STEPS)
     return args
 
 
@@ -350,7 +356,7 @@ def select(args):
             sys.exit(f"error: none of --env-ids is a task of --preset {args.preset}: {' '.join(tasks)}")
     if not methods or not env_ids:
         sys.exit("error: name what to run: --scripts (or --methods) and --env-ids, or a --preset")
-    missing = sorted({m.script for m in methods if m.script not in SCRIPTS})
+    missing = sorted({m.script for m in methods if m.script not in SCRIPTS + [BATCHED] * (ROOT / BATCHED).exists()})
     if missing:
         what = f"--preset {args.preset}" if args.preset else "this sweep"
         sys.exit(f"error: {what} needs {', '.join(missing)}, which is not in {ROOT}")

@@ -21,7 +21,14 @@ over the process's wall time (start-up, imports and compilation included).
 with the current ones, in alternating order, and adds the current-over-baseline ratios of the steady
 state and of steps over wall time, each run taken over the raw steps/s measured around it: a speed
 claim is then a ratio measured in one run. With `--repeats R` every script runs R times; the table
-gives medians and the range of the training / raw ratio."""
+gives medians and the range of the training / raw ratio.
+
+`--batched` measures rpo_continuous_batched.py instead, for Cartpole and BallBalance at each of
+`--num-envs` (256, 1024 and 4096 worlds): the batched task step alone (physics, resets, rewards,
+observations; random actions) in world-steps/s, and training at the script's defaults but the world
+count, steady state as above, on the CPU, and on the GPU too when there is one.
+
+    python benchmarks/throughput.py --batched --iterations 3"""
 
 import argparse
 import importlib.util
@@ -137,6 +144,40 @@ def training_sps(path, env_id, steps, extra=()):
     return (last_step - first_step) / (last_time - first_time), last_sps, last_step / wall
 
 
+def batched_step_sps(env_id, num_envs, device, steps=50):
+    """World-steps/s of rpo_continuous_batched.py's task step alone, random actions, after a warm-up."""
+    import torch
+
+    module = load(ROOT / "rpo_continuous_batched.py")
+    envs = module.make_envs(env_id, num_envs, 1, torch.device(device))
+    actions = torch.rand(steps + 5, num_envs, envs.action_dim, device=device) * 2 - 1
+    for action in actions[:5]:  # the first steps reset every world and load warp's kernels
+        envs.step(action)
+    start = time.perf_counter()
+    for action in actions[5:]:
+        envs.step(action)
+    envs.warp.synchronize()
+    return steps * num_envs / (time.perf_counter() - start)
+
+
+def batched_table(args):
+    import torch
+
+    devices = ["cpu"] + ["cuda"] * torch.cuda.is_available()
+    print(f"rpo_continuous_batched.py, {args.iterations} iterations of 16 steps a run, {os.cpu_count()} cores")
+    print("| task | device | worlds | task step (world-steps/s) | training steps/s (steady) | charts/SPS (whole run) |")
+    print("|-|-|-|-|-|-|")
+    for env_id in ("Cartpole", "BallBalance"):
+        for device in devices:
+            for num_envs in args.num_envs:
+                stepped = batched_step_sps(env_id, num_envs, device)
+                flags = ["--num-envs", str(num_envs), "--cuda" if device == "cuda" else "--no-cuda", *args.extra]
+                steady, logged, _ = training_sps(ROOT / "rpo_continuous_batched.py", env_id,
+                                                 args.iterations * 16 * num_envs, flags)
+                print(f"| {env_id} | {device} | {num_envs} | {stepped:,.0f} | {steady:,.0f} | {logged:,.0f} |",
+                      flush=True)
+
+
 def checkout(rev, scripts, into):
     """The scripts of commit `rev`, written into the folder `into`."""
     for script in scripts:
@@ -155,8 +196,13 @@ def main():
     parser.add_argument("--baseline-rev", help="also run this commit's scripts, interleaved with the current ones")
     parser.add_argument("--profile-chain", action="store_true",
                         help="instead: the cost of each wrapper of ppo_continuous.py's chain, per env step")
+    parser.add_argument("--batched", action="store_true", help="instead: rpo_continuous_batched.py's two tasks")
+    parser.add_argument("--num-envs", nargs="+", type=int, default=[256, 1024, 4096], help="with --batched")
+    parser.add_argument("--iterations", type=int, default=3, help="with --batched: training iterations a run")
     parser.add_argument("--extra", nargs=argparse.REMAINDER, default=[], help="flags passed to every script")
     args = parser.parse_args()
+    if args.batched:
+        return batched_table(args)
     if args.profile_chain:
         args.scripts = ["ppo_continuous.py"]
 

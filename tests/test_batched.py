@@ -396,3 +396,53 @@ def test_resume_restores_the_agent_adam_and_generators_before_the_worlds_reset(t
     monkeypatch.setattr(sys, "argv", [SCRIPT, "--resume", str(run_dir)])
     with pytest.raises(Checked):
         B.train(B.parse_args())
+
+
+# benchmarks: the figure-8 preset, the plots, the throughput table
+
+def test_the_figure_8_preset_sweeps_both_tasks_at_100m_steps_and_plots_like_the_others(tmp_path):
+    from benchmarks import sweep
+
+    args = sweep.parse_args(["--preset", "isaacgym"])
+    methods, env_ids = sweep.select(args)
+    assert args.total_timesteps == 100_000_000 and env_ids == ["Cartpole", "BallBalance"]
+    assert [(m.script, m.flags) for m in methods] == [(SCRIPT, ("--rpo-alpha", "0")), (SCRIPT, ())]
+    runs = tmp_path / "runs"
+    result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "sweep.py"), "--preset", "isaacgym", "--seeds",
+                             "2", "--total-timesteps", "1024", "--workers", "2", "--out", str(runs), "--", *TINY],
+                            capture_output=True, text=True, timeout=900)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert len(run_dirs(runs)) == 8
+    plotted = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "plot.py"), str(runs), "--out",
+                              str(tmp_path / "figures"), "--smooth", "1", "--reps", "200"], capture_output=True,
+                             text=True, timeout=600)
+    assert plotted.returncode == 0, plotted.stderr
+    table = (tmp_path / "figures" / "table.md").read_text()
+    assert "| Cartpole |" in table and "| BallBalance |" in table and "rpo_batched" in table
+    assert (tmp_path / "figures" / "returns.png").stat().st_size > 5000
+
+
+def test_the_throughput_table_of_the_batched_script(tmp_path):
+    result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "throughput.py"), "--batched", "--num-envs",
+                             "32", "--iterations", "2", "--extra", "--no-compile"], cwd=tmp_path,
+                            capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-2000:]
+    header, _, *rows = [line.strip("| ").split(" | ") for line in result.stdout.splitlines() if line.startswith("|")]
+    assert header[:4] == ["task", "device", "worlds", "task step (world-steps/s)"]
+    assert [row[:3] for row in rows] == [["Cartpole", "cpu", "32"], ["BallBalance", "cpu", "32"]]
+    assert all(float(cell.replace(",", "")) > 0 for row in rows for cell in row[3:])
+
+
+@pytest.mark.slow
+def test_rpo_learns_cartpole_on_the_cpu(tmp_path):
+    """Cartpole solved (the spec's references: CleanRL's PPO about 414, rl_games' 417) within 1M steps at 512 worlds,
+    the CPU setting of the README: measured 470 (the last 10 logged returns) and 464 (16 episodes of the mean
+    action) for seed 1, in under 2 minutes on 2 cores."""
+    result = run_script(SCRIPT, "--num-envs", "512", "--total-timesteps", "1000000", "--seed", "1", "--eval-episodes",
+                        "16", cwd=tmp_path, timeout=1800)
+    assert result.returncode == 0, result.stderr[-3000:]
+    scalars = read_scalars(run_dirs(tmp_path / "runs")[0])
+    final = np.mean([v for _, v in scalars["charts/episodic_return"][-10:]])
+    evaluated = scalars["eval/episodic_return"][0][1]
+    print(f"Cartpole, RPO seed 1: last 10 logged returns {final:.1f}, evaluation {evaluated:.1f}")
+    assert final > 414 and evaluated > 414, (final, evaluated)
