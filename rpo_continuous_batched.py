@@ -125,7 +125,10 @@ class BatchedTask:
         return torch.zeros(self.num_envs, self.obs_dim, device=self.device)
 
     def simulate(self):
-        with self.warp.ScopedDevice(self.warp_device):
+        # on a GPU, warp's kernels go on torch's current stream, ordered with the torch writes before and reads after
+        stream = self.warp.ScopedStream(self.warp.stream_from_torch(self.device)) if self.device.type == "cuda" \
+            else contextlib.nullcontext()
+        with self.warp.ScopedDevice(self.warp_device), stream:
             for _ in range(self.substeps):
                 self.mjw.step(self.model, self.data)
 
@@ -256,7 +259,7 @@ class BallBalance(BatchedTask):
         self.targets = torch.zeros(num_envs, 3, device=self.device)
 
     def step(self, actions):
-        u = torch.rand(self.num_envs, 5, device=self.device, generator=self.generator)
+        u = torch.rand(self.num_envs, 4, device=self.device, generator=self.generator)
         radius, phi, z = 0.001 + 0.499 * u[:, 0], math.pi * (2 * u[:, 1] - 1), 1.0 + u[:, 2]
         inward = -(radius - 0.001) / 0.499 * 5.0 * u[:, 3]  # horizontal speed U(0, 5), scaled by the radius
         qpos = self.initial_qpos.repeat(self.num_envs, 1)  # the tray level at rest, every joint at 0
