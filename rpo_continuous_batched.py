@@ -2,10 +2,11 @@
 
 A single-file script in CleanRL's style, after CleanRL's `ppo_continuous_action_isaacgym.py` (whose settings are
 the defaults here, as `../shared/specs/isaacgym-tasks.md` records them) with RPO's perturbation (`rpo_alpha` 0.5);
-`--rpo-alpha 0` is PPO. It differs from `rpo_continuous.py` in the environments and the rollout only: the worlds
-are stepped together by `mujoco_warp` (on the GPU with --cuda when there is one, on the CPU otherwise), and their
-observations, rewards, resets and episode statistics stay torch tensors on that device; the Agent, the loss, GAE and
-the update step are the other scripts' own. The tasks keep IsaacGym's conventions: actions are clamped to [-1, 1] by
+`--rpo-alpha 0` is PPO. It differs from `rpo_continuous.py` in the environments, the rollout and what hangs on
+them (checkpoints and evaluation without normalization statistics): the worlds are stepped together by `mujoco_warp`
+(on the GPU with --cuda when there is one, on the CPU otherwise), and their observations, rewards, resets and
+episode statistics stay torch tensors on that device; the Agent, the loss, GAE and the update step are the other
+scripts' own. The tasks keep IsaacGym's conventions: actions are clamped to [-1, 1] by
 the task, a world that ends returns its terminal observation and is reset on the next step, and timeouts count as
 terminations (neither reference trainer bootstraps them). No observation or reward normalization (CleanRL's).
 Needs `pip install ".[batched]"` (mujoco-warp, which brings warp-lang).
