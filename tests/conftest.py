@@ -2,6 +2,7 @@
 
 import importlib.util
 import os
+import signal
 import subprocess
 import sys
 
@@ -69,3 +70,17 @@ def metrics(scalars, tags=None):
 @pytest.fixture(params=SCRIPTS)
 def script(request):
     return request.param
+
+
+def sigterm_on_step(envs, n):
+    """`envs`, whose n-th step raises SIGTERM first: a run stopped in the middle of a rollout."""
+    calls, step = [], envs.step
+
+    def signalling_step(actions):
+        calls.append(1)
+        if len(calls) == n:
+            signal.raise_signal(signal.SIGTERM)
+        return step(actions)
+
+    envs.step = signalling_step
+    return envs

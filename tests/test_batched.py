@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import ROOT, load_script, read_scalars, run_dirs, run_script
+from conftest import ROOT, load_script, read_scalars, run_dirs, run_script, sigterm_on_step
 
 pytest.importorskip("mujoco_warp")
 SCRIPT = "rpo_continuous_batched.py"
@@ -342,20 +342,8 @@ def test_sigterm_then_resume_continues_the_run(tmp_path):
 def test_resume_restores_the_agent_adam_and_generators_before_the_worlds_reset(tmp_path, monkeypatch):
     make_envs = B.make_envs
 
-    def signalling_envs(*a):  # SIGTERM in the rollout of iteration 4
-        envs, calls = make_envs(*a), []
-        step = envs.step
-
-        def signalling_step(actions):
-            calls.append(1)
-            if len(calls) == 3 * 16 + 5:
-                signal.raise_signal(signal.SIGTERM)
-            return step(actions)
-
-        envs.step = signalling_step
-        return envs
-
-    monkeypatch.setattr(B, "make_envs", signalling_envs)
+    # SIGTERM in the rollout of iteration 4
+    monkeypatch.setattr(B, "make_envs", lambda *a: sigterm_on_step(make_envs(*a), 3 * 16 + 5))
     with pytest.raises(SystemExit) as stopped:
         train_in_process(tmp_path, total_timesteps=32 * 16 * 8)
     assert stopped.value.code == B.EXIT_INTERRUPTED

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import ONE_RUN, ROOT, SMALL, load_script, read_scalars, run_dirs, run_script, train_in_process
+from conftest import (ONE_RUN, ROOT, SMALL, load_script, read_scalars, run_dirs, run_script, sigterm_on_step,
+                      train_in_process)
 
 ITERATIONS = 24
 RUN = ["--env-id", "Pendulum-v1", "--total-timesteps", str(128 * ITERATIONS), *SMALL]  # 128 steps an iteration
@@ -218,20 +219,8 @@ def test_resume_restores_everything_before_the_first_reset(script, tmp_path, mon
     module = load_script(script)
     make_envs = module.make_envs
 
-    def signalling_envs(args, video_dir):  # SIGTERM during the rollout of iteration 4
-        envs, calls = make_envs(args, video_dir), []
-        step = envs.step
-
-        def signalling_step(actions):
-            calls.append(1)
-            if len(calls) == 3 * 128 + 5:
-                signal.raise_signal(signal.SIGTERM)
-            return step(actions)
-
-        envs.step = signalling_step
-        return envs
-
-    monkeypatch.setattr(module, "make_envs", signalling_envs)
+    # SIGTERM during the rollout of iteration 4
+    monkeypatch.setattr(module, "make_envs", lambda *a: sigterm_on_step(make_envs(*a), 3 * 128 + 5))
     with pytest.raises(SystemExit) as stopped:
         train_in_process(module, tmp_path, total_timesteps=8 * 128)
     assert stopped.value.code == module.EXIT_INTERRUPTED
