@@ -130,7 +130,8 @@ def plot_curves(runs, tag, ylabel, path, smooth):
         ax.legend(fontsize=7)
     for ax in axes.flat[len(tasks):]:
         ax.axis("off")
-    fig.suptitle(f"{ylabel}: mean over seeds (n) ± one std" + (f", running mean of {smooth}" if smooth > 1 else ""))
+    title = "mean over seeds (n) ± one std" + (f", running mean of {smooth}" if smooth > 1 else "")
+    fig.suptitle(f"{ylabel}:{' ' if cols > 1 else chr(10)}{title}", fontsize=12 if cols > 1 else 9)  # one panel: 2 lines
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
