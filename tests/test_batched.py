@@ -3,6 +3,7 @@ spec (../shared/specs/isaacgym-tasks.md) and against mujoco's own step; its trai
 
 import math
 import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -259,8 +260,9 @@ TAGS = {"charts/episodic_return", "charts/episodic_length", "charts/learning_rat
 
 @pytest.mark.parametrize("task", ["Cartpole", "BallBalance"])
 def test_a_short_run_writes_the_usual_tags(task, tmp_path):
+    shutil.copy(ROOT / SCRIPT, tmp_path / SCRIPT)  # the file alone, as a researcher copies it
     result = run_script(SCRIPT, "--env-id", task, *TINY, "--total-timesteps", str(32 * 16 * 3), "--save-model",
-                        "--eval-episodes", "3", cwd=tmp_path)
+                        "--eval-episodes", "3", cwd=tmp_path, path=tmp_path / SCRIPT)
     assert result.returncode == 0, result.stderr[-3000:]
     (run_dir,) = run_dirs(tmp_path / "runs")
     scalars = read_scalars(run_dir)
