@@ -201,8 +201,8 @@ def ball_balance_xml():
         p, q = math.cos(math.radians(-135) / 2), math.sin(math.radians(-135) / 2)
         quat = (c * p, -s * q, c * q, s * p)  # q_z(yaw) * q_y(-135 deg)
         x, y = 0.272721 * math.cos(math.radians(yaw)), 0.272721 * math.sin(math.radians(yaw))
-        # armature 0.01: MuJoCo's soft pins let the massless-looking loop drift without it (the tray sank or a
-        # hip ran to its limit at 2.5 ms substeps); IsaacGym's reduced-coordinate solver needs none
+        # armature 0.01 on hips and knees, a deviation: without it MuJoCo's soft pins let the closed loops drift
+        # (at 2.5 ms substeps the tray sank 0.1 m in 4 s, or a hip ran to its limit); PhysX held them rigid
         legs.append(f"""
       <body name="upper_leg{j}" pos="{x:.6f} {y:.6f} -0.157279" quat="{' '.join(f'{v:.6f}' for v in quat)}">
         <joint name="hip{j}" type="hinge" pos="0 0 -0.18" axis="0 1 0" range="-45 45" armature="0.01"/>
@@ -284,7 +284,8 @@ class BallBalance(BatchedTask):
 
     def sensor_readings(self):
         """IsaacGym's three force sensors on the tray, (F, tau_0, tau_1, tau_2) in tray axes: the wrench the legs
-        and the ball put on the tray (the spec's safest choice: gravity excluded), from the tray's acceleration:
+        and the ball put on the tray (the spec's safest choice: gravity excluded), from the tray's acceleration in
+        the last substep:
         F = m (a - g), tau = I alpha + w x I w about its centre, and each sensor's torque about its own point."""
         w, x, y, z = self.qpos[:, 3:7].float().unbind(1)
         rotation = torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
