@@ -285,8 +285,8 @@ class BallBalance(BatchedTask):
     def sensor_readings(self):
         """IsaacGym's three force sensors on the tray, (F, tau_0, tau_1, tau_2) in tray axes: the wrench the legs
         and the ball put on the tray (the spec's safest choice: gravity excluded), from the tray's acceleration in
-        the last substep:
-        F = m (a - g), tau = I alpha + w x I w about its centre, and each sensor's torque about its own point."""
+        the last substep: F = m (a - g), tau = I alpha + w x I w about its centre, then each sensor's torque about
+        its own point."""
         w, x, y, z = self.qpos[:, 3:7].float().unbind(1)
         rotation = torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
                                 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
