@@ -256,26 +256,28 @@ class BallBalance(BatchedTask):
             self.mj_model.body_inertia[tray], dtype=torch.float32, device=self.device)
         self.gravity = torch.tensor(self.mj_model.opt.gravity, dtype=torch.float32, device=self.device)
         self.sensors = self.sensors.to(self.device)
-        self.initial_qpos = torch.tensor(self.mj_model.qpos0, dtype=torch.float32, device=self.device)
+        # the state a reset writes: the tray level at rest, every joint at 0; the ball's columns are drawn each step
+        self.reset_qpos = torch.tensor(self.mj_model.qpos0, dtype=self.qpos.dtype, device=self.device).repeat(
+            num_envs, 1)
+        self.reset_qvel = torch.zeros_like(self.qvel)
+        self.goal = torch.tensor([0.0, 0.0, 0.7], device=self.device)
         self.targets = torch.zeros(num_envs, 3, device=self.device)
 
     def step(self, actions):
         u = torch.rand(self.num_envs, 4, device=self.device, generator=self.generator)
         radius, phi, z = 0.001 + 0.499 * u[:, 0], math.pi * (2 * u[:, 1] - 1), 1.0 + u[:, 2]
         inward = -(radius - 0.001) / 0.499 * 5.0 * u[:, 3]  # horizontal speed U(0, 5), scaled by the radius
-        qpos = self.initial_qpos.repeat(self.num_envs, 1)  # the tray level at rest, every joint at 0
-        qpos[:, 13:16] = torch.stack([radius * phi.cos(), radius * phi.sin(), z], 1)
-        qvel = torch.zeros_like(self.qvel, dtype=torch.float32)
-        qvel[:, 12:15] = torch.stack([inward * phi.cos(), inward * phi.sin(), torch.full_like(z, -5.0)], 1)
+        self.reset_qpos[:, 13:16] = torch.stack([radius * phi.cos(), radius * phi.sin(), z], 1)
+        self.reset_qvel[:, 12:15] = torch.stack([inward * phi.cos(), inward * phi.sin(), torch.full_like(z, -5.0)], 1)
         resetting = self.reset_buf
-        self.reset_worlds(resetting, qpos, qvel)
+        self.reset_worlds(resetting, self.reset_qpos, self.reset_qvel)
         self.targets = (self.targets + 0.2 * actions.clamp(-1.0, 1.0)).clamp(math.radians(-70), math.radians(90))
         self.targets.masked_fill_(resetting[:, None], 0.0)  # a reset world's action has no effect
         self.ctrl.copy_(self.targets.to(self.ctrl.dtype))
         self.simulate()
         self.progress += 1
         ball, ball_velocity = self.qpos[:, 13:16].float(), self.qvel[:, 12:15].float()
-        distance = (ball - torch.tensor([0.0, 0.0, 0.7], device=self.device)).norm(dim=1)
+        distance = (ball - self.goal).norm(dim=1)
         reward = 1.0 / (1.0 + distance) / (1.0 + ball_velocity.norm(dim=1))
         done = (ball[:, 2] < 0.15) | (self.progress >= self.max_episode_length - 1)
         obs = torch.cat([self.qpos[:, self.knees].float(), self.qvel[:, [k - 1 for k in self.knees]].float(), ball,

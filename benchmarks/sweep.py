@@ -356,7 +356,8 @@ def select(args):
             sys.exit(f"error: none of --env-ids is a task of --preset {args.preset}: {' '.join(tasks)}")
     if not methods or not env_ids:
         sys.exit("error: name what to run: --scripts (or --methods) and --env-ids, or a --preset")
-    missing = sorted({m.script for m in methods if m.script not in SCRIPTS + [BATCHED] * (ROOT / BATCHED).exists()})
+    present = SCRIPTS + [s for s in [BATCHED] if (ROOT / s).exists()]
+    missing = sorted({m.script for m in methods if m.script not in present})
     if missing:
         what = f"--preset {args.preset}" if args.preset else "this sweep"
         sys.exit(f"error: {what} needs {', '.join(missing)}, which is not in {ROOT}")

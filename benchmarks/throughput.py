@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from benchmarks.common import ONE_RUN, ROOT, SCRIPTS, read_scalars  # noqa: E402
+from benchmarks.common import BATCHED, ONE_RUN, ROOT, SCRIPTS, read_scalars  # noqa: E402
 
 
 def load(path):
@@ -148,7 +148,7 @@ def batched_step_sps(env_id, num_envs, device, steps=50):
     """World-steps/s of rpo_continuous_batched.py's task step alone, random actions, after a warm-up."""
     import torch
 
-    module = load(ROOT / "rpo_continuous_batched.py")
+    module = load(ROOT / BATCHED)
     envs = module.make_envs(env_id, num_envs, 1, torch.device(device))
     actions = torch.rand(steps + 5, num_envs, envs.action_dim, device=device) * 2 - 1
     for action in actions[:5]:  # the first steps reset every world and load warp's kernels
@@ -172,7 +172,7 @@ def batched_table(args):
             for num_envs in args.num_envs:
                 stepped = batched_step_sps(env_id, num_envs, device)
                 flags = ["--num-envs", str(num_envs), "--cuda" if device == "cuda" else "--no-cuda", *args.extra]
-                steady, logged, _ = training_sps(ROOT / "rpo_continuous_batched.py", env_id,
+                steady, logged, _ = training_sps(ROOT / BATCHED, env_id,
                                                  args.iterations * 16 * num_envs, flags)
                 print(f"| {env_id} | {device} | {num_envs} | {stepped:,.0f} | {steady:,.0f} | {logged:,.0f} |",
                       flush=True)

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import ROOT, load_script, read_scalars, run_dirs, run_script, sigterm_on_step
+from conftest import ROOT, load_script, read_scalars, run_dirs, run_script, sigterm_on_step, train_in_process
 
 pytest.importorskip("mujoco_warp")
 SCRIPT = "rpo_continuous_batched.py"
@@ -126,8 +126,7 @@ def ball_balance():
 def test_ball_balance_model_is_the_spec_s():
     model = mujoco.MjModel.from_xml_string(B.ball_balance_xml())
     assert (model.nq, model.nv, model.nu, model.neq) == (20, 18, 3, 3)
-    assert np.allclose(model.body_mass[1:], [1.5708, 0.4859, 0.4859, 0.4859, 0.4859, 0.4859, 0.4859, 0.83776][:1] +
-                       [0.4859] * 6 + [0.83776], atol=1e-4)
+    assert np.allclose(model.body_mass[1:], [1.5708] + [0.4859] * 6 + [0.83776], atol=1e-4)  # tray, legs, ball
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     for j, yaw in enumerate((0, 120, 240)):
@@ -276,19 +275,19 @@ def test_a_short_run_writes_the_usual_tags(task, tmp_path):
     assert again.returncode == 0 and f"mean return {scalars['eval/episodic_return'][0][1]:.3f}" in again.stdout
 
 
-def train_in_process(tmp_path, monkeypatch=None, **fields):
-    args = B.check_args(B.Args(**{"num_envs": 32, "num_steps": 16, "num_minibatches": 2, "update_epochs": 2,
-                                  "compile": False, "total_timesteps": 32 * 16 * 3,
-                                  "runs_dir": str(tmp_path / "runs"), **fields}))
-    return read_scalars(tmp_path / "runs" / B.train(args))
+def train_batched(tmp_path, **fields):
+    """A short Cartpole run of the batched script in this process (conftest's helper); returns its scalars."""
+    return read_scalars(train_in_process(B, tmp_path, **{"env_id": "Cartpole", "num_envs": 32, "num_steps": 16,
+                                                         "num_minibatches": 2, "update_epochs": 2,
+                                                         "total_timesteps": 32 * 16 * 3, **fields}))
 
 
 def test_alpha_acts_only_through_the_update_s_perturbation_and_zero_is_ppo(tmp_path, monkeypatch):
-    ppo = train_in_process(tmp_path / "ppo", rpo_alpha=0.0)
-    rpo = train_in_process(tmp_path / "rpo", rpo_alpha=0.5)
+    ppo = train_batched(tmp_path / "ppo", rpo_alpha=0.0)
+    rpo = train_batched(tmp_path / "rpo", rpo_alpha=0.5)
     get_dist = B.Agent.get_dist
     monkeypatch.setattr(B.Agent, "get_dist", lambda self, x, perturb=False: get_dist(self, x, False))
-    unperturbed = train_in_process(tmp_path / "off", rpo_alpha=0.5)
+    unperturbed = train_batched(tmp_path / "off", rpo_alpha=0.5)
     losses = [t for t in TAGS if t.startswith("losses/")]
     assert all(ppo[t] == unperturbed[t] for t in losses)  # alpha changes nothing but the perturbation
     assert rpo["losses/approx_kl"] != ppo["losses/approx_kl"]  # which does act in the update
@@ -347,7 +346,7 @@ def test_resume_restores_the_agent_adam_and_generators_before_the_worlds_reset(t
     # SIGTERM in the rollout of iteration 4
     monkeypatch.setattr(B, "make_envs", lambda *a: sigterm_on_step(make_envs(*a), 3 * 16 + 5))
     with pytest.raises(SystemExit) as stopped:
-        train_in_process(tmp_path, total_timesteps=32 * 16 * 8)
+        train_batched(tmp_path, total_timesteps=32 * 16 * 8)
     assert stopped.value.code == B.EXIT_INTERRUPTED
     (run_dir,) = run_dirs(tmp_path / "runs")
     saved = B.load_file(run_dir / "checkpoint.pt")
