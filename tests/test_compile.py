@@ -84,3 +84,42 @@ def test_compiled_step_is_the_eager_step(script, flags, tmp_path):
         assert [v for _, v in compiled[tag]] == pytest.approx([v for _, v in eager[tag]], rel=1e-4, abs=1e-6), tag
     returns = [[v for _, v in run["charts/episodic_return"]] for run in (eager, compiled)]
     assert len(returns[0]) == 1 and returns[1] == pytest.approx(returns[0], rel=1e-4)
+
+
+def test_a_recompile_that_fails_falls_back_to_eager_and_the_run_goes_on(tmp_path, monkeypatch, capsys):
+    """rpo_anneal recompiles when alpha first changes: a compiler that breaks after the first compile (the first
+    graph from a shared cache, say, on a node whose compiler fails) must not end the run. That call and the rest
+    run eager, said in the same one line, and the run's losses are the eager run's up to float rounding."""
+    import torch
+
+    from conftest import load_script, train_in_process
+
+    module = load_script("rpo_anneal.py")
+    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path / "cache"))  # empty: every graph is compiled here
+    real_compile, calls = torch.compile, []
+
+    def compile_then_break(fn, **kwargs):
+        compiled = real_compile(fn, **kwargs)
+
+        def call(*inputs):
+            result = compiled(*inputs)
+            if not calls:  # the first graph is built: from now on the C++ compiler fails
+                monkeypatch.setattr(torch._inductor.config.cpp, "cxx", (shutil.which("false"),))
+            calls.append(1)
+            return result
+
+        return call
+
+    monkeypatch.setattr(torch, "compile", compile_then_break)
+    fields = dict(total_timesteps=384, num_steps=128, num_minibatches=4, update_epochs=2)
+    run_dir = train_in_process(module, tmp_path / "fallback", **fields, compile=True)
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("update step:")]
+    assert len(lines) == 2 and lines[0].startswith("update step: compiled in "), lines
+    assert lines[1].startswith("update step: eager, as compiling failed (InductorError: "), lines
+    assert len(calls) == 2 * 4  # the first iteration's minibatches ran compiled, the recompile's call none of it
+    monkeypatch.setattr(torch, "compile", real_compile)
+    eager_dir = train_in_process(module, tmp_path / "eager", **fields, compile=False)
+    fallback, eager = metrics(read_scalars(run_dir)), metrics(read_scalars(eager_dir))
+    for tag in ("losses/value_loss", "losses/policy_loss", "losses/entropy", "charts/rpo_alpha"):
+        assert len(fallback[tag]) == 3, tag
+        assert [v for _, v in fallback[tag]] == pytest.approx([v for _, v in eager[tag]], rel=1e-4, abs=1e-6), tag
