@@ -359,7 +359,7 @@ def train(args):
 
             with torch.inference_mode():
                 noise = noise_dist.sample((args.num_steps, args.num_envs)).cpu().numpy()
-                policy = agent.numpy_policy()
+                policy = rollout_policy(agent, next_obs, device)  # numpy's, unless the Agent was changed
                 for step in range(args.num_steps):
                     global_step += args.num_envs
                     obs[step] = next_obs
@@ -773,6 +773,29 @@ def restore_training(checkpoint, agent, adam, envs, generators):
     restore(checkpoint, envs, generators)
     agent.rpo_alpha = checkpoint["rpo_alpha"]
     return checkpoint["learning_rate"]
+
+
+def rollout_policy(agent, obs, device):
+    """The rollout's policy (obs, noise) -> action: `agent.numpy_policy()`, if on this rollout's first observations
+    it computes the agent's own distribution (loc + scale * noise, to float32 rounding). An Agent changed where
+    numpy_policy does not follow (a ReLU, a LayerNorm, a state-dependent scale) acts through torch from then on,
+    as one line says: slower, but the rollout then samples the policy whose log-probabilities the update uses."""
+    if not getattr(agent, "acts_in_torch", False):
+        policy, dist = agent.numpy_policy(), agent.get_dist(torch.from_numpy(obs).to(device))
+        loc, scale = dist.loc.cpu().numpy(), dist.scale.cpu().numpy()
+        zeros = np.zeros_like(loc)
+        if (np.allclose(policy(obs, zeros), loc, rtol=1e-4, atol=1e-5)
+                and np.allclose(policy(obs, zeros + 1) - policy(obs, zeros), scale, rtol=1e-4, atol=1e-5)):
+            return policy
+        agent.acts_in_torch = True
+        print("rollout: acting through torch, as Agent.numpy_policy() does not compute what Agent.get_dist does "
+              "(was the actor changed?); change numpy_policy to match it to act in numpy again", flush=True)
+
+    def act(x, noise):
+        dist = agent.get_dist(torch.from_numpy(x).to(device))
+        return (dist.loc + dist.scale * torch.from_numpy(noise).to(device)).cpu().numpy()
+
+    return act
 
 
 def evaluate(agent, obs_stats, args, episodes, seed, device, stop=()):

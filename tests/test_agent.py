@@ -161,3 +161,69 @@ def test_flat_adam_step_equals_torch_adam_on_separate_parameters():
     assert opt_separate.state[separate.actor_logstd]["step"] == adam["step"] == 30
     assert not torch.allclose(separate.actor_logstd, make_agent(alpha=0.0).actor_logstd)  # it did train
     assert flat_agent.actor_logstd.data_ptr() >= flat.data_ptr()  # a view into the buffer
+
+
+def changed_agents():
+    """Agents a researcher might write into a copied script, whose actors numpy_policy does not rebuild."""
+    relu = make_agent()
+    relu.actor_mean[1] = torch.nn.ReLU()
+    layer_norm = make_agent()
+    layer_norm.actor_mean.insert(1, torch.nn.LayerNorm(64))
+    state_scale = make_agent()  # a state-dependent scale: get_dist changed, actor_mean not
+    get_dist = state_scale.get_dist
+    state_scale.get_dist = lambda x, perturb=False: type(get_dist(x))(
+        get_dist(x, perturb).loc, get_dist(x).scale * (1 + x[:, :1].abs()), validate_args=False)
+    return {"relu": relu, "layer_norm": layer_norm, "state_dependent_scale": state_scale}
+
+
+@pytest.mark.parametrize("change", ["relu", "layer_norm", "state_dependent_scale"])
+def test_a_changed_actor_is_noticed_and_the_rollout_acts_through_torch(change, capsys):
+    """The rollout's numpy policy rebuilds the actor from its Linear layers with tanh between them; an Agent changed
+    otherwise must not roll out one policy while the update computes another's log-probabilities."""
+    rollout_policy = load_script("rpo_continuous.py").rollout_policy
+    agent, x, noise = changed_agents()[change], torch.randn(8, OBS_DIM), torch.randn(8, ACT_DIM)
+    with torch.inference_mode():
+        numpy_actions = agent.numpy_policy()(x.numpy(), noise.numpy())
+        dist = agent.get_dist(x)
+        expected = (dist.loc + dist.scale * noise).numpy()
+        assert not np.allclose(numpy_actions, expected, atol=1e-3)  # the change matters: numpy's is wrong
+        for _ in range(3):  # a rollout each
+            actions = rollout_policy(agent, x.numpy(), "cpu")(x.numpy(), noise.numpy())
+            assert np.allclose(actions, expected, atol=1e-6)
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("rollout: acting through torch, as Agent.numpy_policy()"), lines
+
+
+@pytest.mark.parametrize("dist", ["normal", "laplace", "gumbel"])
+def test_an_unchanged_actor_rolls_out_in_numpy(dist, capsys):
+    module = load_script("rpo_continuous.py")
+    agent, x, noise = make_agent(dist), torch.randn(8, OBS_DIM), torch.randn(8, ACT_DIM)
+    with torch.no_grad():
+        for p in agent.parameters():  # trained-looking weights
+            p.add_(0.3 * torch.randn_like(p))
+    with torch.inference_mode():
+        policy = module.rollout_policy(agent, x.numpy(), "cpu")
+        assert policy.__qualname__ == "Agent.numpy_policy.<locals>.act"
+        expected = agent.get_dist(x).loc + agent.get_dist(x).scale * noise
+        assert np.allclose(policy(x.numpy(), noise.numpy()), expected.numpy(), atol=1e-6)
+    assert capsys.readouterr().out == ""
+
+
+def test_a_copied_script_with_a_changed_actor_says_so_and_trains(tmp_path):
+    """Copying a file and changing it is this project's main use: a ReLU in the copy's actor."""
+    from conftest import ROOT, SMALL, run_script
+
+    source = (ROOT / "ppo_continuous.py").read_text()
+    actor = "self.actor_mean = nn.Sequential(layer_init(nn.Linear(obs_dim, hidden)), nn.Tanh(),"
+    assert source.count(actor) == 1
+    copy = tmp_path / "my_ppo.py"
+    copy.write_text(source.replace(actor, actor.replace("nn.Tanh()", "nn.ReLU()")))
+    result = run_script("my_ppo.py", "--env-id", "Pendulum-v1", "--total-timesteps", "384", *SMALL, cwd=tmp_path,
+                        path=copy)
+    assert result.returncode == 0, result.stderr[-3000:]
+    said = [line for line in result.stdout.splitlines() if line.startswith("rollout: acting through torch")]
+    assert len(said) == 1, result.stdout
+    (tmp_path / "original").mkdir()
+    original = run_script("ppo_continuous.py", "--env-id", "Pendulum-v1", "--total-timesteps", "384", *SMALL,
+                          cwd=tmp_path / "original")
+    assert original.returncode == 0 and "rollout:" not in original.stdout, original.stdout
