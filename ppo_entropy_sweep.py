@@ -894,20 +894,33 @@ def check_ent_coefs(args):
 
 def sweep_runs(args):
     """entropy sweep: the Args of each coefficient's run, in order. With --resume: the checkpoint's run, then
-    each coefficient after its own, resuming the newest run of that name beside it (a finished run does
-    nothing) or starting one."""
+    each coefficient after its own, resuming the newest run of that name beside it that is of this sweep (see
+    `of_this_sweep`; a finished run does nothing), or else starting one."""
     if not args.resume:
         return [dataclasses.replace(args, ent_coef=c, exp_name=f"{args.exp_name}_ent{c:g}") for c in args.ent_coefs]
     base = args.exp_name.removesuffix(f"_ent{args.ent_coef:g}")
-    runs_dir = os.path.dirname(os.path.dirname(os.path.abspath(checkpoint_file(args.resume))))
+    resumed_dir = os.path.dirname(os.path.abspath(checkpoint_file(args.resume)))
+    runs_dir = os.path.dirname(resumed_dir)
     runs = [args]
     for c in later_coefs(args):
         name = f"{base}_ent{c:g}"
         run_name = f"{args.env_id.replace('/', '-')}__{name}__{args.seed}__*"
         earlier = sorted(glob.glob(os.path.join(glob.escape(runs_dir), run_name, "checkpoint.pt")))
+        earlier = [path for path in earlier if of_this_sweep(path, args, resumed_dir)]
         runs.append(dataclasses.replace(args, resume=earlier[-1] if earlier else None, runs_dir=runs_dir, ent_coef=c,
                                         exp_name=name))
     return runs
+
+
+def of_this_sweep(checkpoint_path, args, resumed_dir):
+    """entropy sweep: whether the run of `checkpoint_path` is of the sweep being resumed, not another one's in the
+    same folder: started no earlier than the resumed run, with its arguments (ent_coef, exp_name and the flags that
+    --resume may change aside)."""
+    started = [os.path.basename(d).rsplit("__", 1)[-1] for d in (os.path.dirname(checkpoint_path), resumed_dir)]
+    if not all(t.isdigit() for t in started) or int(started[0]) < int(started[1]):
+        return False
+    saved, ignored = load_file(checkpoint_path)["args"], {"ent_coef", "exp_name", *RESUMABLE_CHANGES}
+    return all(saved.get(name) == value for name, value in vars(args).items() if name not in ignored)
 
 
 def later_coefs(args):
