@@ -7,7 +7,9 @@ as the scripts name them, `<env>__<method>__<seed>__<unix time>` (the method is 
 `benchmarks/sweep.py` sets it to the method's label). A (task, method, seed) found more than once
 (a job rerun from scratch) counts once: the run that got furthest. Writes into OUT:
 - `returns.png`, `entropy.png`: `charts/episodic_return` and `losses/entropy` against timesteps, one
-  panel per task, mean over seeds with a band of one standard deviation, each method in a fixed colour;
+  panel per task, mean over seeds with a band of one sample standard deviation (ddof 1, as the table's),
+  each method in a fixed colour, and a sweep's coefficients (`..._ent<c>`, `..._alpha<a>`) in colours
+  ordered by value;
 - `table.md`, `table.csv`: the final return per task and method, Table-3 style (see FINAL), and
   `runs.csv`: each run's final return and last step;
 - `aggregates.md`, `aggregates.csv`, `aggregates.png`, `improvement.png`: rliable's IQM and mean of
@@ -17,6 +19,7 @@ as the scripts name them, `<env>__<method>__<seed>__<unix time>` (the method is 
 
 import argparse
 import csv
+import re
 import sys
 import warnings
 import zlib
@@ -31,14 +34,43 @@ from benchmarks.common import read_scalars, run_dirs  # noqa: E402
 LAST_EPISODES = 10
 FINAL = f"final return: the mean of the last {LAST_EPISODES} training episodes of each run; mean ± std over seeds (n)"
 # fixed colours: a method looks the same in every figure; others get one from their name
-COLORS = {"ppo": "tab:blue", "rpo": "tab:red", "rad": "tab:green", "drac": "tab:purple", "rpo_anneal": "tab:orange",
-          "ppo_ent0.01": "tab:brown", "ppo_entropy_sweep": "tab:gray"}
+COLORS = {"ppo": "tab:blue", "rpo": "tab:red", "rad": "tab:green", "drac": "tab:purple", "rpo_anneal": "tab:orange"}
 PALETTE = ["tab:pink", "tab:olive", "tab:cyan", "gold", "navy", "teal", "crimson", "indigo", "sienna", "lime"]
+# a sweep's coefficients, `<base>_ent<c>` (the entropy sweep's runs) and `<base>_alpha<a>` (the alpha preset's),
+# in one colormap each, ordered by value; neither holds PPO's blue or RPO's red
+FAMILY = re.compile(r"^(?P<base>.+)_(?P<kind>ent|alpha)(?P<value>\d[\d.e+-]*)$")
+FAMILY_COLORMAPS = {"ent": "viridis", "alpha": "plasma"}
 RPO = "rpo"  # the method the probability of improvement is about
 
 
-def color(method):
-    return COLORS.get(method, PALETTE[zlib.crc32(method.encode()) % len(PALETTE)])
+def coefficient(method):
+    """(family, value) of a method named after a coefficient of a sweep, or None."""
+    match = FAMILY.match(method)
+    if match is None:
+        return None
+    try:
+        return f"{match['base']}_{match['kind']}", float(match["value"])
+    except ValueError:
+        return None
+
+
+def colors_of(methods):
+    """{method: colour}: the fixed colours, a sweep's coefficients ordered along its colormap from low to high (so
+    that 0.001 to 1000 read as a gradient), the rest a colour from their name."""
+    import matplotlib
+
+    colors, families = {}, {}
+    for method in methods:
+        if method in COLORS or coefficient(method) is None:
+            colors[method] = COLORS.get(method, PALETTE[zlib.crc32(method.encode()) % len(PALETTE)])
+        else:
+            families.setdefault(coefficient(method)[0], []).append(method)
+    for family, members in families.items():
+        cmap = matplotlib.colormaps[FAMILY_COLORMAPS[family.rsplit("_", 1)[1]]]
+        members.sort(key=lambda m: coefficient(m)[1])
+        for i, method in enumerate(members):  # the colormap's last tenth is too pale to read on white
+            colors[method] = cmap(0.9 * i / max(1, len(members) - 1))
+    return colors
 
 
 def task_id(env_slug):
@@ -79,8 +111,12 @@ def pyplot():
 
 
 def method_order(runs):
-    """RPO last (drawn on top), PPO first, the rest by name."""
-    return sorted({m for _, m in runs}, key=lambda m: (m == RPO, m != "ppo", m))
+    """RPO last (drawn on top), PPO first, the rest by name, a sweep's coefficients by value."""
+    def key(m):
+        family, value = coefficient(m) or (m, 0.0)
+        return m == RPO, m != "ppo", family, value, m
+
+    return sorted({m for _, m in runs}, key=key)
 
 
 def final_return(scalars):
@@ -109,6 +145,7 @@ def plot_curves(runs, tag, ylabel, path, smooth):
     cols = min(4, len(tasks))
     rows = -(-len(tasks) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.2 * rows), squeeze=False)
+    colors = colors_of(method_order(runs))
     for ax, task in zip(axes.flat, tasks):
         for method in method_order(runs):
             seeds = runs.get((task, method), {})
@@ -118,10 +155,10 @@ def plot_curves(runs, tag, ylabel, path, smooth):
             grid = np.linspace(min(c[0][0] for c in curves), max(c[-1][0] for c in curves), 200)
             values = np.array([smoothed_curve(c, smooth, grid) for c in curves])
             with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)  # steps no seed has reached: nan
-                mean, std = np.nanmean(values, 0), np.nanstd(values, 0)
-            ax.plot(grid, mean, color=color(method), label=f"{method} ({len(curves)})", lw=1.5)
-            ax.fill_between(grid, mean - std, mean + std, color=color(method), alpha=0.2, lw=0)
+                warnings.simplefilter("ignore", RuntimeWarning)  # steps no seed (or only one) has reached: nan
+                mean, std = np.nanmean(values, 0), np.nanstd(values, 0, ddof=1)  # the sample std, as the table's
+            ax.plot(grid, mean, color=colors[method], label=f"{method} ({len(curves)})", lw=1.5)
+            ax.fill_between(grid, mean - std, mean + std, color=colors[method], alpha=0.2, lw=0)
         ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(steps_label))
         ax.set_title(task, fontsize=10)
         ax.set_xlabel("timesteps")
@@ -130,7 +167,7 @@ def plot_curves(runs, tag, ylabel, path, smooth):
         ax.legend(fontsize=7)
     for ax in axes.flat[len(tasks):]:
         ax.axis("off")
-    title = "mean over seeds (n) ± one std" + (f", running mean of {smooth}" if smooth > 1 else "")
+    title = "mean over seeds (n) ± one sample std (ddof 1)" + (f", running mean of {smooth}" if smooth > 1 else "")
     fig.suptitle(f"{ylabel}:{' ' if cols > 1 else chr(10)}{title}", fontsize=12 if cols > 1 else 9)  # one panel: 2 lines
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -233,7 +270,7 @@ def aggregates(runs, methods, out, reps):
     (out / "aggregates.md").write_text("\n".join(lines) + "\n")
 
     fig, _ = plot_utils.plot_interval_estimates(point, interval, metric_names=["IQM", "Mean"], algorithms=methods,
-                                                colors={m: color(m) for m in methods}, xlabel="normalized score",
+                                                colors=colors_of(methods), xlabel="normalized score",
                                                 subfigure_width=4.0, xlabel_y_coordinate=-0.3)
     fig.savefig(out / "aggregates.png", dpi=110, bbox_inches="tight")
     plt.close(fig)

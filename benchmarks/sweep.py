@@ -9,10 +9,13 @@ Each job is one process of a script with CLI flags, exactly as a user runs it by
 `--runs-dir OUT`, then the method's own flags, then whatever follows `--`. Every run lands in OUT
 (default `runs/`), in the layout the scripts write and TensorBoard reads: `tensorboard --logdir OUT`.
 
-Jobs keep a log and, when they end, a marker with their exit status and wall time, in `OUT/_jobs/`.
-A rerun of the same sweep skips the jobs whose marker says status 0 and reruns the rest; a job whose
-run folder holds a checkpoint continues from it (`--resume` and the flags after `--`; the checkpoint
-holds the rest) instead of starting over. Failed jobs are listed at the end and make the exit status 1.
+Jobs keep a log and a marker in `OUT/_jobs/`: the marker records the job's command when it starts, and
+its exit status and wall time when it ends. A rerun of the same sweep skips the jobs whose marker says
+status 0 and reruns the rest; a job whose run folder holds a checkpoint continues from it (`--resume`
+with the job's flags, which the script checks against the checkpoint's) instead of starting over. A
+rerun whose command differs from a job's recorded one (another `--total-timesteps`, other flags after
+`--`) is refused before anything runs, unless only flags that `--resume` accepts differ. Failed jobs
+are listed at the end and make the exit status 1.
 Ctrl-C (or SIGTERM) stops the running jobs with SIGTERM (the scripts then write a checkpoint) and
 leaves the finished ones as they are; exit 130.
 
@@ -23,6 +26,7 @@ every node (a shared filesystem): the jobs write their runs, logs and markers th
 """
 
 import argparse
+import glob
 import json
 import os
 import signal
@@ -33,7 +37,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from benchmarks.common import BATCHED, ROOT, SCRIPTS  # noqa: E402
+from benchmarks.common import BATCHED, ROOT, SCRIPTS, script_constant  # noqa: E402
 
 PAPER_SEEDS = 10  # the paper runs every experiment with 10 seeds
 PAPER_STEPS = 8_000_000  # Table 3 and the DeepMind Control figures: 8M timesteps
@@ -152,16 +156,31 @@ class Job:
 
     def command(self, out, resume=None):
         script = [sys.executable, str(ROOT / self.method.script)]
-        if resume:  # the checkpoint holds the experiment's flags (the entropy sweep's --exp-name is not the one given)
-            return [*script, "--resume", str(resume), *self.extra]
-        return [*script, "--env-id", self.env_id, "--seed", str(self.seed), "--total-timesteps",
-                str(self.total_timesteps), "--exp-name", self.method.exp_name, "--runs-dir", str(out),
-                *self.method.flags, *self.extra]
+        experiment = ["--env-id", self.env_id, "--seed", str(self.seed), "--total-timesteps", str(self.total_timesteps)]
+        if resume:  # the script refuses a checkpoint of another experiment; the run keeps its exp_name and folder
+            return [*script, "--resume", str(resume), *experiment, *self.method.flags, *self.extra]
+        return [*script, *experiment, "--exp-name", self.method.exp_name, "--runs-dir", str(out), *self.method.flags,
+                *self.extra]
 
-    def run_folders(self, out):
-        """This job's run folders in out (a job rerun from scratch may have left more than one)."""
-        prefix = f"{self.name}__"
-        return sorted(p for p in Path(out).glob(prefix + "*") if p.name[len(prefix):].isdigit())
+    def run_names(self):
+        """The exp_names of the runs the job trains: its own, or with the entropy sweep one per coefficient of its
+        --ent-coefs (the last one given, as the script reads them), `<exp_name>_ent<coef>`."""
+        if Path(self.method.script).name != "ppo_entropy_sweep.py":
+            return [self.method.exp_name]
+        flags = flags_of([*self.method.flags, *self.extra])
+        coefs = [float(c) for c in flags["--ent-coefs"]] if "--ent-coefs" in flags else script_constant(
+            "ppo_entropy_sweep.py", "ent_coefs")
+        return [f"{self.method.exp_name}_ent{c:g}" for c in coefs]
+
+    def run_folders(self, out, run_name=None):
+        """The folders in out of this job's runs (or of its run `run_name`), oldest first (a job rerun from scratch
+        may have left more than one of a run)."""
+        env = self.env_id.replace("/", "-")
+        folders = []
+        for name in [run_name] if run_name else self.run_names():
+            prefix = f"{env}__{name}__{self.seed}__"
+            folders += [p for p in Path(out).glob(glob.escape(prefix) + "*") if p.name[len(prefix):].isdigit()]
+        return sorted(folders, key=lambda p: int(p.name.rsplit("__", 1)[1]))
 
 
 def build_jobs(methods, env_ids, seeds, total_timesteps, extra=()):
@@ -174,22 +193,74 @@ def paths(out, job):
     return jobs_dir / f"{job.name}.log", jobs_dir / f"{job.name}.json"
 
 
-def finished(out, job):
+def marker_of(out, job):
     marker = paths(out, job)[1]
-    return marker.exists() and json.loads(marker.read_text()).get("status") == 0
+    return json.loads(marker.read_text()) if marker.exists() else None
+
+
+def finished(out, job):
+    return (marker_of(out, job) or {}).get("status") == 0
 
 
 def resume_point(out, job):
-    """The newest run folder of the job that holds a checkpoint, or None."""
-    with_checkpoint = [f for f in job.run_folders(out) if (f / "checkpoint.pt").exists()]
+    """The newest folder of the job's first run that holds a checkpoint, or None. The entropy sweep resumed there
+    goes on to the coefficients after it, continuing those of its runs that it finds."""
+    with_checkpoint = [f for f in job.run_folders(out, job.run_names()[0]) if (f / "checkpoint.pt").exists()]
     return with_checkpoint[-1] if with_checkpoint else None
 
 
-def run_job(cmd, log_path, marker_path, stop=None):
-    """Run one job's command to its end (or until `stop()` is true: then SIGTERM it), writing its log
-    and then its marker. Returns (status, wall time). Shared by both backends."""
+def flags_of(tokens):
+    """{flag: (its values)} of a command's tokens, the last occurrence of a flag winning."""
+    flags, current = {}, None
+    for token in tokens:
+        if token.startswith("--"):
+            current = token
+            flags[current] = ()
+        elif current is not None:
+            flags[current] += (token,)
+    return flags
+
+
+def changed_flags(out, job):
+    """{flag: (recorded values, values now)} where this sweep's command of the job differs from the one its marker
+    recorded, but for the flags that --resume accepts (they do not change the experiment)."""
+    marker = marker_of(out, job) or {}
+    recorded = marker.get("job") or marker.get("command")  # markers of before "job" recorded the command run
+    if not recorded or "--resume" in recorded:
+        return {}
+    resumable = script_constant(job.method.script, "RESUMABLE_CHANGES")
+    before, now = flags_of(recorded[2:]), flags_of(job.command(out)[2:])
+    names = {flag: flag[2:].replace("-", "_") for flag in {*before, *now}}  # --no-compile: compile
+    return {flag: (before.get(flag), now.get(flag)) for flag, name in sorted(names.items())
+            if before.get(flag) != now.get(flag) and not {name, name.removeprefix("no_")} & resumable}
+
+
+def refuse_changed(out, jobs):
+    """A one-line exit if a job's command differs from the one its marker recorded (its runs are of another
+    experiment: skipping or resuming them would report them as this sweep's)."""
+    changed = [(job, diff) for job in jobs if (diff := changed_flags(out, job))]
+    if not changed:
+        return
+    job, diff = changed[0]
+
+    def shown(values):
+        return "(absent)" if values is None else " ".join(values) or "(given)"
+
+    said = "; ".join(f"{flag} {shown(before)} then, {shown(now)} now" for flag, (before, now) in diff.items())
+    more = f" (and {len(changed) - 1} more jobs)" if len(changed) > 1 else ""
+    sys.exit(f"error: job {job.name}{more} in {out} ran another command ({said}); to run this one, pick another --out, "
+             f"or remove {paths(out, job)[1]} and the job's run folders, or rerun with the flags it had")
+
+
+def run_job(cmd, log_path, marker_path, stop=None, job_command=None):
+    """Run one job's command to its end (or until `stop()` is true: then SIGTERM it), writing its log and its
+    marker: at the start with `job_command` (the job's own command, which a rerun compares), at the end with the
+    status too. Returns (status, wall time). Shared by both backends."""
     log_path.parent.mkdir(parents=True, exist_ok=True)
     start = time.time()
+    recorded = {"job": job_command or cmd, "command": cmd, "log": str(log_path)}
+    marker_path.write_text(json.dumps({"status": None, **recorded, "started": time.strftime("%Y-%m-%d %H:%M:%S")},
+                                      indent=1))
     with open(log_path, "a") as log:
         log.write(f"$ {' '.join(cmd)}\n")
         log.flush()
@@ -208,7 +279,7 @@ def run_job(cmd, log_path, marker_path, stop=None):
             raise
         finally:
             wall = time.time() - start
-            marker = {"status": proc.returncode, "wall_time": round(wall, 1), "command": cmd, "log": str(log_path),
+            marker = {"status": proc.returncode, "wall_time": round(wall, 1), **recorded,
                       "ended": time.strftime("%Y-%m-%d %H:%M:%S")}
             marker_path.write_text(json.dumps(marker, indent=1))
     return proc.returncode, wall
@@ -264,7 +335,7 @@ def run_local(todo, out, workers, progress, stopping):
         while queue or pending:
             while queue and len(pending) < workers and not stopping():
                 job, cmd = queue.pop(0)
-                pending[pool.submit(run_job, cmd, *paths(out, job), stopping)] = job
+                pending[pool.submit(run_job, cmd, *paths(out, job), stopping, job.command(out))] = job
             progress.update(running=len(pending))
             if not pending:
                 break
@@ -291,7 +362,7 @@ def run_ray(todo, out, address, workers, progress, stopping):
     else:  # a local instance, sized like the local backend
         ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, runtime_env=runtime_env)
     task = ray.remote(num_cpus=1, max_retries=0)(run_job)
-    refs = {task.remote(cmd, *paths(out, job)): job for job, cmd in todo}
+    refs = {task.remote(cmd, *paths(out, job), None, job.command(out)): job for job, cmd in todo}
     results = {}
     try:
         progress.update(running=min(len(refs), workers))
@@ -380,6 +451,7 @@ def main(argv=None):
     except OSError as e:
         sys.exit(f"error: cannot write --out {out} ({e}); pick a writable folder")
 
+    refuse_changed(out, jobs)
     todo = [(job, job.command(out, resume_point(out, job))) for job in jobs if not finished(out, job)]
     print(f"[sweep] {len(jobs)} jobs, {len(jobs) - len(todo)} already finished, {len(todo)} to run "
           f"({sum('--resume' in cmd for _, cmd in todo)} resumed) on {args.backend}; runs in {out}", flush=True)

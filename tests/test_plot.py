@@ -60,3 +60,45 @@ def test_plot_figures_table_and_aggregates(tmp_path):
         assert (m, "IQM") in aggregates
     assert 0 <= float(aggregates["rpo > ppo", "P(improvement)"]["estimate"]) <= 1
     assert "stratified-bootstrap" in (figures / "aggregates.md").read_text()
+
+
+def test_curves_band_is_the_sample_std_and_a_sweeps_coefficients_are_ordered(tmp_path, monkeypatch):
+    """The curve band is the table's standard deviation (ddof 1), said in the title; a sweep's coefficients
+    (`..._ent<c>`, as the entropy sweep names its runs, and `..._alpha<a>`) get colours ordered by value."""
+    import matplotlib
+    import matplotlib.axes
+    import matplotlib.figure
+
+    from benchmarks import plot
+
+    bands, titles = {}, []
+    fill_between, suptitle = matplotlib.axes.Axes.fill_between, matplotlib.figure.Figure.suptitle
+
+    def record_band(ax, x, low, high, color=None, **kwargs):
+        bands[ax.get_title(), len(bands)] = (np.asarray(low), np.asarray(high), matplotlib.colors.to_rgba(color))
+        return fill_between(ax, x, low, high, color=color, **kwargs)
+
+    monkeypatch.setattr(matplotlib.axes.Axes, "fill_between", record_band)
+    monkeypatch.setattr(matplotlib.figure.Figure, "suptitle",
+                        lambda fig, text, **kwargs: titles.append(text) or suptitle(fig, text, **kwargs))
+    coefs = ["10", "0.5", "0", "0.05"]  # out of order, and by name 10 < 0.5
+    methods = [f"ppo_entropy_sweep_ent{c}" for c in coefs]
+    finals = [1.0, 2.0, 4.0]  # three seeds, constant curves
+    runs = {("T-v0", m): {seed: {"r": [(0, v + i), (1000, v + i)]} for seed, v in enumerate(finals)}
+            for i, m in enumerate(methods)}
+    plot.plot_curves(runs, "r", "return", tmp_path / "r.png", smooth=1)
+    assert "± one sample std (ddof 1)" in titles[0]
+    assert len(bands) == 4
+    for low, high, _ in bands.values():
+        assert np.allclose((high - low) / 2, np.std(finals, ddof=1))  # 1.528; ddof 0 would be 1.247
+    order = sorted(coefs, key=float)
+    assert plot.method_order(runs) == [f"ppo_entropy_sweep_ent{c}" for c in order]
+    colors = plot.colors_of(plot.method_order(runs))
+    viridis = matplotlib.colormaps["viridis"]
+    assert [colors[f"ppo_entropy_sweep_ent{c}"] for c in order] == [viridis(0.9 * i / 3) for i in range(4)]
+    drawn = [band[2] for _, band in sorted(bands.items(), key=lambda item: item[0][1])]  # as drawn: by value
+    assert drawn == [matplotlib.colors.to_rgba(colors[f"ppo_entropy_sweep_ent{c}"]) for c in order]
+    alphas = plot.colors_of(["ppo", "rpo_alpha1000", "rpo_alpha0.001", "rpo_alpha0.5", "rpo"])
+    plasma = matplotlib.colormaps["plasma"]
+    assert [alphas[f"rpo_alpha{a}"] for a in ("0.001", "0.5", "1000")] == [plasma(0), plasma(0.45), plasma(0.9)]
+    assert alphas["ppo"] == "tab:blue" and alphas["rpo"] == "tab:red"

@@ -103,24 +103,31 @@ def test_real_jobs_failure_and_rerun(tmp_path, backend):
     assert markers(out)["Pendulum-v1__ppo__1"] == status["Pendulum-v1__ppo__1"]
 
 
-# the entropy sweep's runs are named by their coefficient, not by the --exp-name given: resume must not repeat it
-@pytest.mark.parametrize("method", ["rpo", "ppo_ent0.01"])
-def test_interrupt_keeps_finished_jobs_and_a_rerun_resumes_the_stopped_one(method, tmp_path):
-    out = tmp_path / "runs"
-    quick = ["--methods", "ppo", "--env-ids", "Pendulum-v1", "--seeds", "1", "--total-timesteps", "512",
-             "--out", str(out), *TINY]
-    assert run_sweep(*quick, cwd=tmp_path).returncode == 0
-    steps = 256 * 100  # long enough not to end before the signal, on a busy machine too
-    long = ["--methods", "ppo", method, "--env-ids", "Pendulum-v1", "--seeds", "1", "--total-timesteps", str(steps),
-            "--out", str(out), "--workers", "1", *TINY, "--checkpoint-every", "2"]
-    proc = subprocess.Popen([sys.executable, SWEEP, *long], cwd=tmp_path, stdout=subprocess.PIPE, text=True)
+def interrupt_when_checkpointed(cmd, run_glob, cwd):
+    """Start a sweep, SIGINT it once a run matching run_glob is in its training loop; returns its stdout."""
+    proc = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, text=True)
     deadline = time.time() + 120
-    while not list(out.glob(f"Pendulum-v1__{method}__1__*/checkpoint.pt")) and time.time() < deadline:
+    while not list(run_glob()) and time.time() < deadline:
         time.sleep(0.2)
     time.sleep(0.5)  # the iteration-0 checkpoint is written: the job is in its training loop
     proc.send_signal(signal.SIGINT)
     stdout, _ = proc.communicate(timeout=120)
     assert proc.returncode == 130, stdout
+    return stdout
+
+
+# the entropy sweep's runs are named by their coefficient, not by the --exp-name given: resume must not repeat it
+@pytest.mark.parametrize("method", ["rpo", "ppo_ent0.01"])
+def test_interrupt_keeps_finished_jobs_and_a_rerun_resumes_the_stopped_one(method, tmp_path):
+    out = tmp_path / "runs"
+    steps = 256 * 100  # long enough not to end before the signal, on a busy machine too
+    first = ["--methods", "ppo", "--env-ids", "Pendulum-v1", "--seeds", "1", "--total-timesteps", str(steps),
+             "--out", str(out), *TINY, "--checkpoint-every", "2"]
+    assert run_sweep(*first, cwd=tmp_path).returncode == 0
+    long = ["--methods", "ppo", method, "--env-ids", "Pendulum-v1", "--seeds", "1", "--total-timesteps", str(steps),
+            "--out", str(out), "--workers", "1", *TINY, "--checkpoint-every", "2"]
+    stdout = interrupt_when_checkpointed([sys.executable, SWEEP, *long],
+                                         lambda: out.glob(f"Pendulum-v1__{method}__1__*/checkpoint.pt"), tmp_path)
     assert "rerun the same command" in stdout
     status = markers(out)
     assert status["Pendulum-v1__ppo__1"]["status"] == 0  # finished before: untouched
@@ -133,6 +140,52 @@ def test_interrupt_keeps_finished_jobs_and_a_rerun_resumes_the_stopped_one(metho
     assert list(out.glob(f"Pendulum-v1__{method}__1__*")) == [stopped]  # continued in its folder
     lr_steps = [s for s, _ in read_scalars(stopped)["charts/learning_rate"]]
     assert lr_steps == list(range(256, steps + 1, 256))
+
+
+def test_the_entropy_sweep_script_as_a_job_resumes_its_runs(tmp_path):
+    """`--scripts ppo_entropy_sweep.py`: one job trains a run per coefficient, named `..._ent<c>`, not after the
+    job; a rerun after an interrupt continues the stopped run in its folder and then trains the rest, once each."""
+    out, steps = tmp_path / "runs", 256 * 60
+    cmd = ["--scripts", "ppo_entropy_sweep.py", "--env-ids", "Pendulum-v1", "--seeds", "1", "--total-timesteps",
+           str(steps), "--out", str(out), "--workers", "1", *TINY, "--checkpoint-every", "2", "--ent-coefs", "0.01", "0"]
+    first = "Pendulum-v1__ppo_entropy_sweep_ent0.01__1__*"
+    interrupt_when_checkpointed([sys.executable, SWEEP, *cmd], lambda: out.glob(first + "/checkpoint.pt"), tmp_path)
+    assert markers(out)["Pendulum-v1__ppo_entropy_sweep__1"]["status"] == 75
+    (stopped,) = out.glob(first)
+    again = run_sweep(*cmd, cwd=tmp_path)
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert "1 to run (1 resumed)" in again.stdout
+    runs = sorted(d.name.rsplit("__", 1)[0] for d in run_dirs(out))
+    assert runs == ["Pendulum-v1__ppo_entropy_sweep_ent0.01__1", "Pendulum-v1__ppo_entropy_sweep_ent0__1"]
+    assert list(out.glob(first)) == [stopped]  # continued in its folder
+    for run in run_dirs(out):  # each on one continuous step axis, to the end
+        assert [s for s, _ in read_scalars(run)["charts/learning_rate"]] == list(range(256, steps + 1, 256)), run
+
+
+def test_a_rerun_with_another_command_is_refused(tmp_path):
+    """A marker records its job's command: a rerun that changes the experiment (the budget, a flag after `--`)
+    neither skips the finished job as done nor resumes it at the old budget; it stops with one line that names the
+    flags and the ways out. Flags that --resume accepts may change."""
+    out = tmp_path / "runs"
+    base = ["--methods", "ppo", "--env-ids", "Pendulum-v1", "--seeds", "1", "--out", str(out), *TINY]
+    assert run_sweep(*base[:-len(TINY)], "--total-timesteps", "256", *TINY, cwd=tmp_path).returncode == 0
+    marker = markers(out)["Pendulum-v1__ppo__1"]
+    for flags, said in [(["--total-timesteps", "512", *TINY], "--total-timesteps 256 then, 512 now"),
+                        (["--total-timesteps", "256", *TINY, "--gamma", "0.9"], "--gamma (absent) then, 0.9 now")]:
+        result = run_sweep(*base[:-len(TINY)], *flags, cwd=tmp_path)
+        assert result.returncode == 1 and result.stdout.count("\n") == 0, result.stdout + result.stderr
+        (line,) = result.stderr.strip().splitlines()
+        assert line.startswith("error: job Pendulum-v1__ppo__1 in ") and said in line, line
+        assert "pick another --out" in line and "Pendulum-v1__ppo__1.json" in line, line
+    assert markers(out)["Pendulum-v1__ppo__1"] == marker and len(run_dirs(out)) == 1  # nothing ran
+    same = run_sweep(*base[:-len(TINY)], "--total-timesteps", "256", *TINY, "--checkpoint-every", "3", "--compile",
+                     cwd=tmp_path)
+    assert same.returncode == 0 and "1 already finished, 0 to run" in same.stdout, same.stdout + same.stderr
+    # without its marker, the job resumes its checkpoint with the job's flags: the script refuses another budget
+    (out / "_jobs" / "Pendulum-v1__ppo__1.json").unlink()
+    changed = run_sweep(*base[:-len(TINY)], "--total-timesteps", "512", *TINY, cwd=tmp_path)
+    assert changed.returncode == 1 and "(1 resumed)" in changed.stdout, changed.stdout
+    assert "--resume cannot change --total-timesteps" in (out / "_jobs" / "Pendulum-v1__ppo__1.log").read_text()
 
 
 def test_ray_jobs_get_the_drivers_compile_cache(monkeypatch, tmp_path):
