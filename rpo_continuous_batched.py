@@ -663,7 +663,8 @@ def parse_args():
 def compile_step(update_step, enabled):
     """The minibatch step to run, said in one line: `update_step` (loss, gradient, clipping, Adam) as one
     torch.compile graph, compiled at its first call, or eager: with --no-compile, without a C++ compiler (inductor
-    builds C++ on the CPU), or when compiling fails; that first call then runs eager. Compiled graphs are kept in
+    builds C++ on the CPU), or when compiling fails, at the first call or at any later one that recompiles
+    (rpo_anneal's alpha, say): that call and every one after it then run eager. Compiled graphs are kept in
     inductor's cache (TORCHINDUCTOR_CACHE_DIR), so the next run of the same shapes loads them."""
     if not enabled:
         print("update step: eager (--no-compile)", flush=True)
@@ -681,23 +682,24 @@ def compile_step(update_step, enabled):
     from torch._dynamo.utils import counters
     from torch._inductor.runtime.runtime_utils import cache_dir
 
-    def first_call(*inputs):
-        nonlocal step
+    def compiled_or_eager(*inputs):
+        nonlocal step, first
         start, hits = time.time(), counters["inductor"]["fxgraph_cache_hit"]
         try:
             result = compiled(*inputs)
-        except Exception as e:
+        except Exception as e:  # a compile at this call failed (the first, or a recompile): eager from here on
             first_line = (str(e).strip().splitlines() or [""])[0]
             print(f"update step: eager, as compiling failed ({type(e).__name__}: {first_line})", flush=True)
             step = update_step
             return update_step(*inputs)
-        cached = "loaded from" if counters["inductor"]["fxgraph_cache_hit"] > hits else "saved in"
-        print(f"update step: compiled in {time.time() - start:.1f} s ({cached} the cache {cache_dir()}; "
-              "--no-compile runs eager)", flush=True)
-        step = compiled
+        if first:
+            cached = "loaded from" if counters["inductor"]["fxgraph_cache_hit"] > hits else "saved in"
+            print(f"update step: compiled in {time.time() - start:.1f} s ({cached} the cache {cache_dir()}; "
+                  "--no-compile runs eager)", flush=True)
+            first = False
         return result
 
-    step = first_call
+    step, first = compiled_or_eager, True
     return lambda *inputs: step(*inputs)
 
 
