@@ -687,7 +687,8 @@ def compile_step(update_step, enabled):
         start, hits = time.time(), counters["inductor"]["fxgraph_cache_hit"]
         try:
             result = compiled(*inputs)
-        except Exception as e:  # a compile at this call failed (the first, or a recompile): eager from here on
+        except torch._dynamo.exc.TorchDynamoException as e:  # compiling at this call failed: nothing of it ran
+            # (the first call, or a recompile): eager from here on. An error of the compiled step itself is raised
             first_line = (str(e).strip().splitlines() or [""])[0]
             print(f"update step: eager, as compiling failed ({type(e).__name__}: {first_line})", flush=True)
             step = update_step
