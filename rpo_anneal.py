@@ -367,7 +367,7 @@ def train(args):
 
             with torch.inference_mode():
                 noise = noise_dist.sample((args.num_steps, args.num_envs)).cpu().numpy()
-                policy = rollout_policy(agent, next_obs, device)  # numpy's, unless the Agent was changed
+                policy = rollout_policy(agent, [next_obs, obs[::16]], device)  # numpy's, unless the Agent was changed
                 for step in range(args.num_steps):
                     global_step += args.num_envs
                     obs[step] = next_obs
@@ -552,7 +552,8 @@ def compile_step(update_step, enabled):
         start, hits = time.time(), counters["inductor"]["fxgraph_cache_hit"]
         try:
             result = compiled(*inputs)
-        except Exception as e:  # a compile at this call failed (the first, or a recompile): eager from here on
+        except torch._dynamo.exc.TorchDynamoException as e:  # compiling at this call failed: nothing of it ran
+            # (the first call, or a recompile): eager from here on. An error of the compiled step itself is raised
             first_line = (str(e).strip().splitlines() or [""])[0]
             print(f"update step: eager, as compiling failed ({type(e).__name__}: {first_line})", flush=True)
             step = update_step
@@ -784,17 +785,23 @@ def restore_training(checkpoint, agent, adam, envs, generators):
 
 
 def rollout_policy(agent, obs, device):
-    """The rollout's policy (obs, noise) -> action: `agent.numpy_policy()`, if on this rollout's first observations
-    it computes the agent's own distribution (loc + scale * noise, to float32 rounding). An Agent changed where
-    numpy_policy does not follow (a ReLU, a LayerNorm, a state-dependent scale) acts through torch from then on,
-    as one line says: slower, but the rollout then samples the policy whose log-probabilities the update uses."""
+    """The rollout's policy (obs, noise) -> action: `agent.numpy_policy()`, if it computes the agent's own
+    distribution (loc + scale * noise, to float32 rounding) on `obs`, arrays of observations (this rollout's first
+    and every 16th of the last rollout's). An Agent changed where numpy_policy does not follow (a ReLU, a LayerNorm,
+    a state-dependent scale) acts through torch from then on, as one line says: slower, but the rollout then
+    samples the policy whose log-probabilities the update uses."""
     if not getattr(agent, "acts_in_torch", False):
-        policy, dist = agent.numpy_policy(), agent.get_dist(torch.from_numpy(obs).to(device))
+        obs = np.concatenate([o.reshape(-1, o.shape[-1]) for o in obs])
+        dist = agent.get_dist(torch.from_numpy(obs).to(device))
         loc, scale = dist.loc.cpu().numpy(), dist.scale.cpu().numpy()
         zeros = np.zeros_like(loc)
-        if (np.allclose(policy(obs, zeros), loc, rtol=1e-4, atol=1e-5)
-                and np.allclose(policy(obs, zeros + 1) - policy(obs, zeros), scale, rtol=1e-4, atol=1e-5)):
-            return policy
+        try:  # a changed actor may also break numpy_policy itself (a nested Sequential, a module of its own)
+            policy = agent.numpy_policy()
+            if (np.allclose(policy(obs, zeros), loc, rtol=1e-4, atol=1e-5)
+                    and np.allclose(policy(obs, zeros + 1) - policy(obs, zeros), scale, rtol=1e-4, atol=1e-5)):
+                return policy
+        except Exception:
+            pass
         agent.acts_in_torch = True
         print("rollout: acting through torch, as Agent.numpy_policy() does not compute what Agent.get_dist does "
               "(was the actor changed?); change numpy_policy to match it to act in numpy again", flush=True)

@@ -1,6 +1,7 @@
 """What the benchmarks and the tests share: the repo's scripts, and reading runs back."""
 
 import ast
+import functools
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -13,6 +14,7 @@ BATCHED = "rpo_continuous_batched.py"
 ONE_RUN = {"ppo_entropy_sweep.py": ["--ent-coefs", "0.01"]}
 
 
+@functools.cache  # a sweep asks once a job
 def script_constant(script, name):
     """A literal of a script, read from its text (importing it would import torch): a top-level constant's value,
     or the default of a field of its Args."""

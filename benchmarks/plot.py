@@ -11,7 +11,10 @@ as the scripts name them, `<env>__<method>__<seed>__<unix time>` (the method is 
   each method in a fixed colour, and a sweep's coefficients (`..._ent<c>`, `..._alpha<a>`) in colours
   ordered by value;
 - `table.md`, `table.csv`: the final return per task and method, Table-3 style (see FINAL), and
-  `runs.csv`: each run's final return and last step;
+  `runs.csv`: each run's final return, final entropy and last step;
+- `coefficients.png`, `coefficients.md`, `coefficients.csv`, when the runs hold a sweep of two or more
+  coefficients (`rpo_alpha<a>`, `..._ent<c>`): final return and final entropy against the coefficient on
+  a log axis, mean ± sample std over seeds, PPO and RPO at their defaults as dashed lines;
 - `aggregates.md`, `aggregates.csv`, `aggregates.png`, `improvement.png`: rliable's IQM and mean of
   normalized scores with 95% stratified-bootstrap intervals, and the probability that RPO improves on
   each other method (needs the `benchmarks` extra's rliable).
@@ -30,6 +33,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from benchmarks.common import read_scalars, run_dirs  # noqa: E402
+from benchmarks.sweep import ALPHAS, ENT_COEFS  # noqa: E402
 
 LAST_EPISODES = 10
 FINAL = f"final return: the mean of the last {LAST_EPISODES} training episodes of each run; mean ± std over seeds (n)"
@@ -37,9 +41,10 @@ FINAL = f"final return: the mean of the last {LAST_EPISODES} training episodes o
 COLORS = {"ppo": "tab:blue", "rpo": "tab:red", "rad": "tab:green", "drac": "tab:purple", "rpo_anneal": "tab:orange"}
 PALETTE = ["tab:pink", "tab:olive", "tab:cyan", "gold", "navy", "teal", "crimson", "indigo", "sienna", "lime"]
 # a sweep's coefficients, `<base>_ent<c>` (the entropy sweep's runs) and `<base>_alpha<a>` (the alpha preset's),
-# in one colormap each, ordered by value; neither holds PPO's blue or RPO's red
+# in one colormap each, ordered by value, the paper's values evenly spaced (others in between, on a log scale);
+# neither colormap holds PPO's blue or RPO's red
 FAMILY = re.compile(r"^(?P<base>.+)_(?P<kind>ent|alpha)(?P<value>\d[\d.e+-]*)$")
-FAMILY_COLORMAPS = {"ent": "viridis", "alpha": "plasma"}
+FAMILY_COLORMAPS = {"ent": ("viridis", ENT_COEFS), "alpha": ("plasma", ALPHAS)}
 RPO = "rpo"  # the method the probability of improvement is about
 
 
@@ -55,21 +60,25 @@ def coefficient(method):
 
 
 def colors_of(methods):
-    """{method: colour}: the fixed colours, a sweep's coefficients ordered along its colormap from low to high (so
-    that 0.001 to 1000 read as a gradient), the rest a colour from their name."""
+    """{method: colour}: the fixed colours; a sweep's coefficients along its colormap from low to high, at the same
+    place in every figure (so that 0.001 to 1000 read as a gradient); the rest a colour from their name."""
     import matplotlib
 
-    colors, families = {}, {}
+    colors = {}
     for method in methods:
         if method in COLORS or coefficient(method) is None:
             colors[method] = COLORS.get(method, PALETTE[zlib.crc32(method.encode()) % len(PALETTE)])
-        else:
-            families.setdefault(coefficient(method)[0], []).append(method)
-    for family, members in families.items():
-        cmap = matplotlib.colormaps[FAMILY_COLORMAPS[family.rsplit("_", 1)[1]]]
-        members.sort(key=lambda m: coefficient(m)[1])
-        for i, method in enumerate(members):  # the colormap's last tenth is too pale to read on white
-            colors[method] = cmap(0.9 * i / max(1, len(members) - 1))
+            continue
+        family, value = coefficient(method)
+        name, known = FAMILY_COLORMAPS[family.rsplit("_", 1)[1]]
+        smallest = min(k for k in known if k > 0)
+
+        def log(v):  # 0 a decade below the smallest nonzero value
+            return np.log10(v) if v > 0 else np.log10(smallest) - 1
+
+        # the colormap's last tenth is too pale to read on white
+        place = np.interp(log(value), [log(k) for k in known], np.linspace(0, 0.9, len(known)))
+        colors[method] = matplotlib.colormaps[name](place)
     return colors
 
 
@@ -124,6 +133,20 @@ def final_return(scalars):
     return float(np.mean(returns[-LAST_EPISODES:])) if returns else np.nan
 
 
+def final_entropy(scalars):
+    """The mean of a run's last LAST_EPISODES logged `losses/entropy` values (one an iteration)."""
+    values = [v for _, v in scalars.get("losses/entropy", [])]
+    return float(np.mean(values[-LAST_EPISODES:])) if values else np.nan
+
+
+def mean_std(values):
+    """Mean and sample std (ddof 1; 0 for one value) of the finite values, and their count."""
+    values = np.array([v for v in values if np.isfinite(v)])
+    if not len(values):
+        return np.nan, np.nan, 0
+    return values.mean(), values.std(ddof=1) if len(values) > 1 else 0.0, len(values)
+
+
 def smoothed_curve(points, smooth, grid):
     """A run's (step, value) points, as a running mean over `smooth` points, on the step grid."""
     steps, values = np.array([p[0] for p in points], float), np.array([p[1] for p in points], float)
@@ -145,9 +168,11 @@ def plot_curves(runs, tag, ylabel, path, smooth):
     cols = min(4, len(tasks))
     rows = -(-len(tasks) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.2 * rows), squeeze=False)
-    colors = colors_of(method_order(runs))
+    methods = method_order(runs)
+    colors, shared = colors_of(methods), {}
+    many = len(methods) > 6  # then one legend beside the panels, which it would otherwise cover
     for ax, task in zip(axes.flat, tasks):
-        for method in method_order(runs):
+        for method in methods:
             seeds = runs.get((task, method), {})
             curves = [s[tag] for s in seeds.values() if s.get(tag)]
             if not curves:
@@ -157,20 +182,25 @@ def plot_curves(runs, tag, ylabel, path, smooth):
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)  # steps no seed (or only one) has reached: nan
                 mean, std = np.nanmean(values, 0), np.nanstd(values, 0, ddof=1)  # the sample std, as the table's
-            ax.plot(grid, mean, color=colors[method], label=f"{method} ({len(curves)})", lw=1.5)
+            line, = ax.plot(grid, mean, color=colors[method], label=f"{method} ({len(curves)})", lw=1.5)
             ax.fill_between(grid, mean - std, mean + std, color=colors[method], alpha=0.2, lw=0)
+            shared[method] = (line, max(len(curves), shared.get(method, (None, 0))[1]))
         ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(steps_label))
         ax.set_title(task, fontsize=10)
         ax.set_xlabel("timesteps")
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+        if not many:
+            ax.legend(fontsize=7)
     for ax in axes.flat[len(tasks):]:
         ax.axis("off")
+    if many:
+        fig.legend([line for line, _ in shared.values()], [f"{m} ({n})" for m, (_, n) in shared.items()],
+                   loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=8)
     title = "mean over seeds (n) ± one sample std (ddof 1)" + (f", running mean of {smooth}" if smooth > 1 else "")
     fig.suptitle(f"{ylabel}:{' ' if cols > 1 else chr(10)}{title}", fontsize=12 if cols > 1 else 9)  # one panel: 2 lines
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
 
 
@@ -189,10 +219,10 @@ def write_runs(runs, out):
     """runs.csv: one line per run, what the table is made of."""
     with open(out / "runs.csv", "w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow(["task", "method", "seed", "final_return", "episodes", "last_step"])
+        writer.writerow(["task", "method", "seed", "final_return", "final_entropy", "episodes", "last_step"])
         for (task, method), seeds in sorted(runs.items()):
             for seed, scalars in sorted(seeds.items()):
-                writer.writerow([task, method, seed, f"{final_return(scalars):.4f}",
+                writer.writerow([task, method, seed, f"{final_return(scalars):.4f}", f"{final_entropy(scalars):.4f}",
                                  len(scalars.get("charts/episodic_return", [])), last_step(scalars)])
 
 
@@ -207,6 +237,74 @@ def write_table(rows, methods, out):
         writer.writerow(["task", "method", "seeds", "final_return_mean", "final_return_std"])
         writer.writerows([(t, m, n, f"{mean:.4f}", f"{std:.4f}") for t, m, n, mean, std in rows])
     return "\n".join(lines)
+
+
+def coefficient_rows(runs):
+    """[(family, task, method, value, n, return mean, return std, entropy mean, entropy std)] of each sweep of two
+    or more coefficients on a task, by value; mean and sample std over seeds."""
+    rows = []
+    members = {}
+    for task, method in runs:
+        if coefficient(method) is not None:
+            members.setdefault((coefficient(method)[0], task), []).append(method)
+    for (family, task), methods in sorted(members.items()):
+        if len(methods) < 2:
+            continue
+        for method in sorted(methods, key=lambda m: coefficient(m)[1]):
+            seeds = runs[task, method].values()
+            ret_mean, ret_std, n = mean_std([final_return(s) for s in seeds])
+            ent_mean, ent_std, _ = mean_std([final_entropy(s) for s in seeds])
+            rows.append((family, task, method, coefficient(method)[1], n, ret_mean, ret_std, ent_mean, ent_std))
+    return rows
+
+
+def write_coefficients(rows, out):
+    with open(out / "coefficients.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["family", "task", "method", "coefficient", "seeds", "final_return_mean", "final_return_std",
+                         "final_entropy_mean", "final_entropy_std"])
+        writer.writerows([(*r[:5], *(f"{v:.4f}" for v in r[5:])) for r in rows])
+    lines = [f"_{FINAL}; final entropy: the mean of the last {LAST_EPISODES} logged `losses/entropy` values of "
+             "each run, mean ± std over seeds_", "", "| task | method | coefficient | final return | final entropy |",
+             "|---|---|---|---|---|"]
+    lines += [f"| {task} | {method} | {value:g} | {rm:.2f} ± {rs:.2f} ({n}) | {em:.3f} ± {es:.3f} |"
+              for _, task, method, value, n, rm, rs, em, es in rows]
+    (out / "coefficients.md").write_text("\n".join(lines) + "\n")
+    return "\n".join(lines)
+
+
+def plot_coefficients(runs, rows, path):
+    """Final return and final entropy against the coefficient, one row of two panels per sweep and task, on a log
+    axis (symlog, linear below the smallest nonzero coefficient, when 0 is one); PPO and RPO as dashed lines."""
+    plt = pyplot()
+    panels = sorted({(r[0], r[1]) for r in rows})
+    fig, axes = plt.subplots(len(panels), 2, figsize=(9, 3.3 * len(panels)), squeeze=False)
+    colors = colors_of(method_order(runs))
+    for (family, task), (ret_ax, ent_ax) in zip(panels, axes):
+        mine = [r for r in rows if (r[0], r[1]) == (family, task)]
+        values = np.array([r[3] for r in mine])
+        for ax, mean_at, std_at, ylabel, final in ((ret_ax, 5, 6, "final return", final_return),
+                                                   (ent_ax, 7, 8, "final policy entropy", final_entropy)):
+            ax.plot(values, [r[mean_at] for r in mine], color="0.5", lw=1, zorder=1)
+            for r in mine:
+                ax.errorbar(r[3], r[mean_at], yerr=r[std_at], fmt="o", color=colors[r[2]], capsize=3, zorder=2)
+            for baseline in (m for m in ("ppo", RPO) if (task, m) in runs):
+                mean, _, n = mean_std([final(s) for s in runs[task, baseline].values()])
+                ax.axhline(mean, color=colors[baseline], ls="--", lw=1.2, label=f"{baseline} ({n})")
+            if (values > 0).all():
+                ax.set_xscale("log")
+            else:
+                ax.set_xscale("symlog", linthresh=values[values > 0].min() if (values > 0).any() else 1.0)
+            ax.set_xlabel(f"{family.rsplit('_', 1)[1]} ({family})")
+            ax.set_ylabel(ylabel)
+            ax.set_title(task, fontsize=10)
+            ax.grid(alpha=0.3)
+            if ax.get_legend_handles_labels()[0]:
+                ax.legend(fontsize=7)
+    fig.suptitle("final values against the coefficient: mean over seeds ± one sample std (ddof 1)", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def normalized_scores(runs, methods):
@@ -298,6 +396,11 @@ def main(argv=None):
     plot_curves(runs, "losses/entropy", "policy entropy", out / "entropy.png", args.smooth)
     print(write_table(final_table(runs), methods, out))
     write_runs(runs, out)
+    rows = coefficient_rows(runs)
+    if rows:
+        print()
+        print(write_coefficients(rows, out))
+        plot_coefficients(runs, rows, out / "coefficients.png")
     summary = aggregates(runs, methods, out, args.reps)
     if summary:
         print()

@@ -42,6 +42,8 @@ from benchmarks.common import BATCHED, ROOT, SCRIPTS, script_constant  # noqa: E
 PAPER_SEEDS = 10  # the paper runs every experiment with 10 seeds
 PAPER_STEPS = 8_000_000  # Table 3 and the DeepMind Control figures: 8M timesteps
 PRESET_STEPS = {"isaacgym": 100_000_000}  # figure 8: 100M timesteps a run
+ENT_COEFS = (0.0, 0.01, 0.05, 0.5, 1.0, 10.0)  # figure 2's entropy coefficients
+ALPHAS = (0.001, 0.01, 0.1, 0.5, 1, 3, 10, 100, 1000)  # figure 3's alphas
 
 
 @dataclass(frozen=True)
@@ -85,8 +87,8 @@ def with_dist(method, dist):
 
 # every method a preset or --methods can name
 METHODS = {m.label: m for m in [PPO, RPO, RAD, DRAC, RPO_ANNEAL, PPO_BATCHED, RPO_BATCHED]}
-METHODS.update({m.label: m for m in [entropy(c) for c in (0.0, 0.01, 0.05, 0.5, 1.0, 10.0)]})
-METHODS.update({m.label: m for m in [rpo_alpha(a) for a in (0.001, 0.01, 0.1, 0.5, 1, 3, 10, 100, 1000)]})
+METHODS.update({m.label: m for m in [entropy(c) for c in ENT_COEFS]})
+METHODS.update({m.label: m for m in [rpo_alpha(a) for a in ALPHAS]})
 METHODS.update({m.label: m for m in [with_dist(b, d) for b in (PPO, RPO) for d in ("normal", "laplace", "gumbel")]})
 
 
@@ -128,9 +130,9 @@ PRESETS = {
                ["ppo", "rpo_alpha0.5", "rpo_alpha0.01"], MUJOCO_V4),
     "pybullet": ("figure 9: PyBullet (Ant, Minitaur and the other tasks), PPO vs RPO", ["ppo", "rpo"], pybullet_tasks),
     "entropy": ("figures 2, 12, 13: PPO's entropy coefficients vs RPO on DeepMind Control",
-                [f"ppo_ent{c:g}" for c in (0.0, 0.01, 0.05, 0.5, 1.0, 10.0)] + ["rpo"], TABLE3_TASKS),
+                [f"ppo_ent{c:g}" for c in ENT_COEFS] + ["rpo"], TABLE3_TASKS),
     "alpha": ("figures 3, 15: RPO's alpha from 0.001 to 1000, and PPO",
-              ["ppo"] + [f"rpo_alpha{a:g}" for a in (0.001, 0.01, 0.1, 0.5, 1, 3, 10, 100, 1000)],
+              ["ppo"] + [f"rpo_alpha{a:g}" for a in ALPHAS],
               dmc("quadruped-run", "walker-run")),
     "anneal": ("figures 4, 23, 24: RPO-Annealing on Gym MuJoCo v4, with PPO and RPO", ["ppo", "rpo", "rpo_anneal"],
                MUJOCO_V4),
@@ -168,7 +170,7 @@ class Job:
         if Path(self.method.script).name != "ppo_entropy_sweep.py":
             return [self.method.exp_name]
         flags = flags_of([*self.method.flags, *self.extra])
-        coefs = [float(c) for c in flags["--ent-coefs"]] if "--ent-coefs" in flags else script_constant(
+        coefs = [float(c) for c in flags["--ent-coefs"]] if flags.get("--ent-coefs") else script_constant(
             "ppo_entropy_sweep.py", "ent_coefs")
         return [f"{self.method.exp_name}_ent{c:g}" for c in coefs]
 
@@ -195,7 +197,19 @@ def paths(out, job):
 
 def marker_of(out, job):
     marker = paths(out, job)[1]
-    return json.loads(marker.read_text()) if marker.exists() else None
+    if not marker.exists():
+        return None
+    try:
+        return json.loads(marker.read_text())
+    except ValueError as e:
+        sys.exit(f"error: cannot read the marker {marker} ({e}); remove it (the job then resumes its checkpoint)")
+
+
+def write_marker(path, marker):
+    """The marker, written whole or not at all (a crash while writing leaves the previous one)."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(marker, indent=1))
+    os.replace(tmp, path)
 
 
 def finished(out, job):
@@ -210,15 +224,25 @@ def resume_point(out, job):
 
 
 def flags_of(tokens):
-    """{flag: (its values)} of a command's tokens, the last occurrence of a flag winning."""
+    """{flag: (its values)} of a command's tokens, as tyro reads them: `--a-b`, `--a_b`, `--a-b=value` are one flag,
+    the last occurrence wins; numbers are compared as numbers (1e-2 is 0.01)."""
     flags, current = {}, None
     for token in tokens:
         if token.startswith("--"):
-            current = token
-            flags[current] = ()
+            current, _, value = token.partition("=")
+            current = current.replace("_", "-")
+            flags[current] = (value,) if value else ()
         elif current is not None:
             flags[current] += (token,)
-    return flags
+    return {flag: tuple(number_or_text(v) for v in values) for flag, values in flags.items()}
+
+
+def number_or_text(value):
+    try:
+        number = float(value)
+    except ValueError:
+        return value
+    return str(int(number)) if number.is_integer() else repr(number)
 
 
 def changed_flags(out, job):
@@ -248,8 +272,10 @@ def refuse_changed(out, jobs):
 
     said = "; ".join(f"{flag} {shown(before)} then, {shown(now)} now" for flag, (before, now) in diff.items())
     more = f" (and {len(changed) - 1} more jobs)" if len(changed) > 1 else ""
+    env = job.env_id.replace("/", "-")
+    folders = " ".join(str(out / f"{env}__{name}__{job.seed}__*") for name in job.run_names())
     sys.exit(f"error: job {job.name}{more} in {out} ran another command ({said}); to run this one, pick another --out, "
-             f"or remove {paths(out, job)[1]} and the job's run folders, or rerun with the flags it had")
+             f"or remove {paths(out, job)[1]} and the job's run folders {folders}, or rerun with the flags it had")
 
 
 def run_job(cmd, log_path, marker_path, stop=None, job_command=None):
@@ -259,8 +285,7 @@ def run_job(cmd, log_path, marker_path, stop=None, job_command=None):
     log_path.parent.mkdir(parents=True, exist_ok=True)
     start = time.time()
     recorded = {"job": job_command or cmd, "command": cmd, "log": str(log_path)}
-    marker_path.write_text(json.dumps({"status": None, **recorded, "started": time.strftime("%Y-%m-%d %H:%M:%S")},
-                                      indent=1))
+    write_marker(marker_path, {"status": None, **recorded, "started": time.strftime("%Y-%m-%d %H:%M:%S")})
     with open(log_path, "a") as log:
         log.write(f"$ {' '.join(cmd)}\n")
         log.flush()
@@ -281,7 +306,7 @@ def run_job(cmd, log_path, marker_path, stop=None, job_command=None):
             wall = time.time() - start
             marker = {"status": proc.returncode, "wall_time": round(wall, 1), **recorded,
                       "ended": time.strftime("%Y-%m-%d %H:%M:%S")}
-            marker_path.write_text(json.dumps(marker, indent=1))
+            write_marker(marker_path, marker)
     return proc.returncode, wall
 
 

@@ -173,22 +173,40 @@ def changed_agents():
     get_dist = state_scale.get_dist
     state_scale.get_dist = lambda x, perturb=False: type(get_dist(x))(
         get_dist(x, perturb).loc, get_dist(x).scale * (1 + x[:, :1].abs()), validate_args=False)
-    return {"relu": relu, "layer_norm": layer_norm, "state_dependent_scale": state_scale}
+    nested = make_agent()  # numpy_policy itself fails on these two: it finds no Linear layers, or cannot iterate
+    nested.actor_mean = torch.nn.Sequential(nested.actor_mean[:2], nested.actor_mean[2:])
+    own_module = make_agent()
+    own_module.actor_mean = Actor(own_module.actor_mean)
+    return {"relu": relu, "layer_norm": layer_norm, "state_dependent_scale": state_scale, "nested": nested,
+            "own_module": own_module}
 
 
-@pytest.mark.parametrize("change", ["relu", "layer_norm", "state_dependent_scale"])
+class Actor(torch.nn.Module):
+    """An actor of a researcher's own: the same layers, not a Sequential."""
+
+    def __init__(self, layers):
+        super().__init__()
+        self.layers = layers
+
+    def forward(self, x):
+        return self.layers(x) + 0.1
+
+
+@pytest.mark.parametrize("change", ["relu", "layer_norm", "state_dependent_scale", "nested", "own_module"])
 def test_a_changed_actor_is_noticed_and_the_rollout_acts_through_torch(change, capsys):
     """The rollout's numpy policy rebuilds the actor from its Linear layers with tanh between them; an Agent changed
     otherwise must not roll out one policy while the update computes another's log-probabilities."""
     rollout_policy = load_script("rpo_continuous.py").rollout_policy
     agent, x, noise = changed_agents()[change], torch.randn(8, OBS_DIM), torch.randn(8, ACT_DIM)
     with torch.inference_mode():
-        numpy_actions = agent.numpy_policy()(x.numpy(), noise.numpy())
         dist = agent.get_dist(x)
         expected = (dist.loc + dist.scale * noise).numpy()
-        assert not np.allclose(numpy_actions, expected, atol=1e-3)  # the change matters: numpy's is wrong
-        for _ in range(3):  # a rollout each
-            actions = rollout_policy(agent, x.numpy(), "cpu")(x.numpy(), noise.numpy())
+        try:  # the change matters: numpy's policy is wrong, or fails
+            assert not np.allclose(agent.numpy_policy()(x.numpy(), noise.numpy()), expected, atol=1e-3)
+        except (IndexError, TypeError):
+            assert change in ("nested", "own_module")
+        for _ in range(3):  # a rollout each: its first observations, and some of the last rollout's
+            actions = rollout_policy(agent, [x[:2].numpy(), x.numpy()[:, None]], "cpu")(x.numpy(), noise.numpy())
             assert np.allclose(actions, expected, atol=1e-6)
     lines = capsys.readouterr().out.splitlines()
     assert len(lines) == 1 and lines[0].startswith("rollout: acting through torch, as Agent.numpy_policy()"), lines
@@ -202,7 +220,7 @@ def test_an_unchanged_actor_rolls_out_in_numpy(dist, capsys):
         for p in agent.parameters():  # trained-looking weights
             p.add_(0.3 * torch.randn_like(p))
     with torch.inference_mode():
-        policy = module.rollout_policy(agent, x.numpy(), "cpu")
+        policy = module.rollout_policy(agent, [x[:1].numpy(), x.numpy()[:, None]], "cpu")
         assert policy.__qualname__ == "Agent.numpy_policy.<locals>.act"
         expected = agent.get_dist(x).loc + agent.get_dist(x).scale * noise
         assert np.allclose(policy(x.numpy(), noise.numpy()), expected.numpy(), atol=1e-6)

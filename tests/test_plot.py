@@ -94,11 +94,49 @@ def test_curves_band_is_the_sample_std_and_a_sweeps_coefficients_are_ordered(tmp
     order = sorted(coefs, key=float)
     assert plot.method_order(runs) == [f"ppo_entropy_sweep_ent{c}" for c in order]
     colors = plot.colors_of(plot.method_order(runs))
-    viridis = matplotlib.colormaps["viridis"]
-    assert [colors[f"ppo_entropy_sweep_ent{c}"] for c in order] == [viridis(0.9 * i / 3) for i in range(4)]
+    viridis = matplotlib.colormaps["viridis"]  # the paper's six coefficients evenly along it: 0, 0.05, 0.5, 10
+    assert [colors[f"ppo_entropy_sweep_ent{c}"] for c in order] == [viridis(0.9 * i / 5) for i in (0, 2, 3, 5)]
     drawn = [band[2] for _, band in sorted(bands.items(), key=lambda item: item[0][1])]  # as drawn: by value
     assert drawn == [matplotlib.colors.to_rgba(colors[f"ppo_entropy_sweep_ent{c}"]) for c in order]
     alphas = plot.colors_of(["ppo", "rpo_alpha1000", "rpo_alpha0.001", "rpo_alpha0.5", "rpo"])
-    plasma = matplotlib.colormaps["plasma"]
-    assert [alphas[f"rpo_alpha{a}"] for a in ("0.001", "0.5", "1000")] == [plasma(0), plasma(0.45), plasma(0.9)]
+    plasma = matplotlib.colormaps["plasma"]  # the paper's nine alphas evenly along it
+    assert [alphas[f"rpo_alpha{a}"] for a in ("0.001", "0.5", "1000")] == [plasma(0), plasma(0.9 * 3 / 8), plasma(0.9)]
     assert alphas["ppo"] == "tab:blue" and alphas["rpo"] == "tab:red"
+    assert plot.colors_of(["rpo_alpha0.5"]) == {"rpo_alpha0.5": alphas["rpo_alpha0.5"]}  # whatever else is plotted
+    between = plot.colors_of(["rpo_alpha0.2"])["rpo_alpha0.2"]  # between 0.1 and 0.5, on a log scale
+    assert between == plasma(0.9 * (2 + np.log10(2) / np.log10(5)) / 8)
+
+
+def test_an_alpha_sweep_gets_its_figure_of_final_values_against_alpha(tmp_path):
+    """The ablation's figure from tiny real runs, with no hand editing: coefficients.csv holds each alpha's final
+    return and final entropy (checked against the event files), coefficients.png plots them on a log axis."""
+    runs = tmp_path / "runs"
+    sweep = run_sweep("--methods", "ppo", "rpo_alpha0.5", "rpo_alpha0.01", "--env-ids", "Pendulum-v1", "--seeds", "2",
+                      "--total-timesteps", "2048", "--out", str(runs), "--", "--num-steps", "512",
+                      "--num-minibatches", "4", "--update-epochs", "1", "--no-compile", cwd=tmp_path)
+    assert sweep.returncode == 0, sweep.stdout + sweep.stderr
+    figures = tmp_path / "figures"
+    result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "plot.py"), str(runs), "--out", str(figures),
+                             "--reps", "200"], capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr
+    png = figures / "coefficients.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5000
+    finals = {}
+    for run_dir in run_dirs(runs):
+        scalars = read_scalars(run_dir)
+        returns = [v for _, v in scalars["charts/episodic_return"]]
+        entropies = [v for _, v in scalars["losses/entropy"]]
+        assert len(entropies) == 4  # one an iteration
+        finals.setdefault(run_dir.name.split("__")[1], []).append((np.mean(returns[-10:]), np.mean(entropies[-10:])))
+    with open(figures / "coefficients.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [(r["method"], float(r["coefficient"])) for r in rows] == [("rpo_alpha0.01", 0.01), ("rpo_alpha0.5", 0.5)]
+    for row in rows:
+        expected = np.array(finals[row["method"]])
+        assert row["family"] == "rpo_alpha" and int(row["seeds"]) == 2
+        assert float(row["final_return_mean"]) == pytest.approx(expected[:, 0].mean(), abs=1e-3)
+        assert float(row["final_entropy_mean"]) == pytest.approx(expected[:, 1].mean(), abs=1e-3)
+        assert float(row["final_entropy_std"]) == pytest.approx(expected[:, 1].std(ddof=1), abs=1e-3)
+    with open(figures / "runs.csv") as f:
+        per_run = {(r["method"], r["seed"]): float(r["final_entropy"]) for r in csv.DictReader(f)}
+    assert sorted(per_run.values()) == pytest.approx(sorted(e for v in finals.values() for _, e in v), abs=1e-3)

@@ -147,7 +147,8 @@ def test_the_entropy_sweep_script_as_a_job_resumes_its_runs(tmp_path):
     job; a rerun after an interrupt continues the stopped run in its folder and then trains the rest, once each."""
     out, steps = tmp_path / "runs", 256 * 60
     cmd = ["--scripts", "ppo_entropy_sweep.py", "--env-ids", "Pendulum-v1", "--seeds", "1", "--total-timesteps",
-           str(steps), "--out", str(out), "--workers", "1", *TINY, "--checkpoint-every", "2", "--ent-coefs", "0.01", "0"]
+           str(steps), "--out", str(out), "--workers", "1", *TINY, "--checkpoint-every", "2",
+           "--ent-coefs", "0.01", "0"]
     first = "Pendulum-v1__ppo_entropy_sweep_ent0.01__1__*"
     interrupt_when_checkpointed([sys.executable, SWEEP, *cmd], lambda: out.glob(first + "/checkpoint.pt"), tmp_path)
     assert markers(out)["Pendulum-v1__ppo_entropy_sweep__1"]["status"] == 75
@@ -206,3 +207,21 @@ def test_ray_jobs_get_the_drivers_compile_cache(monkeypatch, tmp_path):
         sweep.run_ray([], tmp_path, "ray://head:10001", 1, None, lambda: False)
     assert seen["address"] == "ray://head:10001"
     assert seen["runtime_env"] == {"env_vars": {"TORCHINDUCTOR_CACHE_DIR": str(tmp_path / "cache")}}
+
+
+def test_a_jobs_flags_are_read_as_the_scripts_read_them(tmp_path):
+    """`--a-b v`, `--a_b v` and `--a-b=v` are one flag to tyro, and 1e-2 is 0.01: the same command either way, and
+    an entropy-sweep job finds its coefficients in any spelling (else it would look for the default's runs)."""
+    spelled = ["--gamma=1e-2", "--ent_coefs", "0", "0.5", "--no-compile", "--seed", "-1"]
+    assert sweep.flags_of(spelled) == sweep.flags_of(["--gamma", "0.01", "--ent-coefs", "0.0", "5e-1", "--no-compile",
+                                                      "--seed=-1"])
+    method = sweep.script_method("ppo_entropy_sweep.py")
+    for extra in (["--ent-coefs=0.5"], ["--ent_coefs", "0.5"], ["--ent-coefs", "5e-1"]):
+        assert sweep.Job(method, "Pendulum-v1", 1, 256, tuple(extra)).run_names() == ["ppo_entropy_sweep_ent0.5"]
+    default = sweep.Job(method, "Pendulum-v1", 1, 256).run_names()
+    assert default == [f"ppo_entropy_sweep_ent{c}" for c in ("0", "0.01", "0.05", "0.5", "1", "10")]
+    job = sweep.Job(sweep.METHODS["ppo"], "Pendulum-v1", 1, 256)
+    (tmp_path / "_jobs").mkdir()
+    sweep.paths(tmp_path, job)[1].write_text('{"status": 0, "comm')  # a marker cut short
+    with pytest.raises(SystemExit, match="cannot read the marker .*Pendulum-v1__ppo__1.json .*; remove it"):
+        sweep.finished(tmp_path, job)
