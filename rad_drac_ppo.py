@@ -408,7 +408,7 @@ def train(args):
 
             with torch.inference_mode():
                 noise = noise_dist.sample((args.num_steps, args.num_envs)).cpu().numpy()
-                policy = rollout_policy(agent, [next_obs, obs[::16]], device)  # numpy's, unless the Agent was changed
+                policy = rollout_policy(agent, [next_obs, obs], device)  # numpy's, unless the Agent was changed
                 for step in range(args.num_steps):
                     global_step += args.num_envs
                     obs[step] = next_obs
@@ -852,12 +852,13 @@ def restore_training(checkpoint, agent, adam, envs, generators):
 
 def rollout_policy(agent, obs, device):
     """The rollout's policy (obs, noise) -> action: `agent.numpy_policy()`, if it computes the agent's own
-    distribution (loc + scale * noise, to float32 rounding) on `obs`, arrays of observations (this rollout's first
-    and every 16th of the last rollout's). An Agent changed where numpy_policy does not follow (a ReLU, a LayerNorm,
-    a state-dependent scale) acts through torch from then on, as one line says: slower, but the rollout then
-    samples the policy whose log-probabilities the update uses."""
+    distribution (loc + scale * noise, to float32 rounding) on 32 observations spread over `obs`, arrays of them
+    (this rollout's first, then the last rollout's). An Agent changed where numpy_policy does not follow (a ReLU, a
+    LayerNorm, a state-dependent scale) acts through torch from then on, as one line says: slower, but the rollout
+    then samples the policy whose log-probabilities the update uses."""
     if not getattr(agent, "acts_in_torch", False):
         obs = np.concatenate([o.reshape(-1, o.shape[-1]) for o in obs])
+        obs = obs[::max(1, len(obs) // 32)]  # a few: numpy's matmul goes multithreaded (slow here) past 64 rows
         dist = agent.get_dist(torch.from_numpy(obs).to(device))
         loc, scale = dist.loc.cpu().numpy(), dist.scale.cpu().numpy()
         zeros = np.zeros_like(loc)

@@ -205,7 +205,7 @@ def test_a_changed_actor_is_noticed_and_the_rollout_acts_through_torch(change, c
             assert not np.allclose(agent.numpy_policy()(x.numpy(), noise.numpy()), expected, atol=1e-3)
         except (IndexError, TypeError):
             assert change in ("nested", "own_module")
-        for _ in range(3):  # a rollout each: its first observations, and some of the last rollout's
+        for _ in range(3):  # a rollout each: its first observations, and the last rollout's
             actions = rollout_policy(agent, [x[:2].numpy(), x.numpy()[:, None]], "cpu")(x.numpy(), noise.numpy())
             assert np.allclose(actions, expected, atol=1e-6)
     lines = capsys.readouterr().out.splitlines()
