@@ -115,6 +115,9 @@ class BatchedTask:
                                              nconmax=self.nconmax, njmax=self.njmax)
         self.qpos, self.qvel, self.qacc, self.ctrl = (warp.to_torch(getattr(self.data, name))  # views, no copies
                                                       for name in ("qpos", "qvel", "qacc", "ctrl"))
+        # on a GPU, warp's kernels go on torch's current stream (of now), ordered with the torch writes before and
+        # the reads after; warp's handle of it is made once
+        self.stream = warp.stream_from_torch(self.device) if self.device.type == "cuda" else None
         self.generator = torch.Generator(self.device).manual_seed(seed)
         self.reset_buf = torch.ones(num_envs, dtype=torch.bool, device=self.device)
         self.progress = torch.zeros(num_envs, dtype=torch.long, device=self.device)
@@ -126,9 +129,7 @@ class BatchedTask:
         return torch.zeros(self.num_envs, self.obs_dim, device=self.device)
 
     def simulate(self):
-        # on a GPU, warp's kernels go on torch's current stream, ordered with the torch writes before and reads after
-        stream = self.warp.ScopedStream(self.warp.stream_from_torch(self.device)) if self.device.type == "cuda" \
-            else contextlib.nullcontext()
+        stream = self.warp.ScopedStream(self.stream) if self.stream is not None else contextlib.nullcontext()
         with self.warp.ScopedDevice(self.warp_device), stream:
             for _ in range(self.substeps):
                 self.mjw.step(self.model, self.data)
@@ -194,33 +195,55 @@ class Cartpole(BatchedTask):
 
 def ball_balance_xml():
     """IsaacGym's balance bot: a tray on three legs (passive hips, position-servoed knees, feet pinned to the
-    ground) and a ball. Leg j hangs at yaw theta_j = 0, 120, 240 deg, pitched -135 deg: q_z(theta_j) q_y(-135)."""
+    ground) and a ball. Leg j hangs at yaw theta_j = 0, 120, 240 deg, pitched -135 deg: q_z(theta_j) q_y(-135).
+
+    Rigid as IsaacGym's under any knee targets, as its attractors hold the feet and its PhysX limits stop the hips
+    (MuJoCo's default `connect` solref 0.02 and soft limits let random actions move the feet 95 cm and a hip 83 deg
+    past its limit). What differs from IsaacGym, and why:
+    - integrator `discrete` (MuJoCo >= 3.13, which mujoco-warp 4 needs): the knees' kp and kv and the constraints
+      enter the solve implicitly, evaluated at the step's end, as in PhysX's implicit drives and TGS solve. Under
+      `implicitfast` stiff pins blew up (at 2.5 ms; at 1 ms without an armature of 0.01 on the joints): kp is
+      explicit there and the constraint solve ignores the implicit damping. No armature is needed here, and none is
+      set.
+    - the pins: `connect` at solref 1 ms (2 substeps), solimp 0.99-0.999, for 5e7 N/m and 5e3 N s/m attractors
+      (about 0.2 ms on a leg): the feet stay within 0.3 mm of their points.
+    - the joint limits as stiff as the step resolves (solref = the substep, solimp 0.9999). A MuJoCo limit acts once
+      the joint is past it, where PhysX's stops it there: a hip passes 45 deg by its speed (up to 30 rad/s) times
+      the substep, for that substep. Hence 20 substeps of 0.5 ms a 0.01 s control step: at most 0.85 deg past.
+      (4 substeps, today's cost, hold the feet within 2 mm but let a hip pass 45 deg by up to 3.6.)
+    - iterations 10, not 100: the Newton solve takes 6 at most here, and on the CPU mujoco_warp runs the discrete
+      integrator's inner solve for all `iterations` (a GPU stops it at convergence).
+    - a native cylinder for PhysX's 40-slice tray; MuJoCo's default contacts (friction 1, solref 0.02) for the ball,
+      the only body that collides."""
     legs, pins, servos = [], [], []
     for j, yaw in enumerate((0.0, 120.0, 240.0)):
         c, s = math.cos(math.radians(yaw) / 2), math.sin(math.radians(yaw) / 2)
         p, q = math.cos(math.radians(-135) / 2), math.sin(math.radians(-135) / 2)
         quat = (c * p, -s * q, c * q, s * p)  # q_z(yaw) * q_y(-135 deg)
         x, y = 0.272721 * math.cos(math.radians(yaw)), 0.272721 * math.sin(math.radians(yaw))
-        # armature 0.01 on hips and knees, a deviation: without it MuJoCo's soft pins let the closed loops drift
-        # (at 2.5 ms substeps the tray sank 0.1 m in 4 s, or a hip ran to its limit); PhysX held them rigid
         legs.append(f"""
       <body name="upper_leg{j}" pos="{x:.6f} {y:.6f} -0.157279" quat="{' '.join(f'{v:.6f}' for v in quat)}">
-        <joint name="hip{j}" type="hinge" pos="0 0 -0.18" axis="0 1 0" range="-45 45" armature="0.01"/>
+        <joint name="hip{j}" type="hinge" pos="0 0 -0.18" axis="0 1 0" range="-45 45"/>
         <geom type="capsule" size="0.02 0.18" density="1000"/>
         <body name="lower_leg{j}" pos="-0.18 0 0.18" quat="0.707107 0 -0.707107 0">
-          <joint name="knee{j}" type="hinge" pos="0 0 -0.18" axis="0 1 0" range="-70 90" armature="0.01"/>
+          <joint name="knee{j}" type="hinge" pos="0 0 -0.18" axis="0 1 0" range="-70 90"/>
           <geom type="capsule" size="0.02 0.18" density="1000"/>
         </body>
       </body>""")
-        pins.append(f'<connect body1="lower_leg{j}" anchor="0 0 0.18" solref="0.02 1"/>')  # IsaacGym's attractors
+        # IsaacGym's attractors (see above)
+        pins.append(f'<connect body1="lower_leg{j}" anchor="0 0 0.18" solref="0.001 1" solimp="0.99 0.999"/>')
         servos.append(f'<position joint="knee{j}" kp="4000" kv="100"/>')  # PhysX's implicit PD drive
     return f"""
 <mujoco model="ball_balance">
   <compiler angle="degree" inertiafromgeom="true" autolimits="true"/>
-  <!-- the 0.01 s control step as 4 substeps (the spec: 2-2.5 ms for the ball's impacts and kp 4000) -->
-  <option timestep="0.0025" integrator="implicitfast" gravity="0 0 -9.81"/>
-  <!-- only the ball collides (with the tray, the legs and the ground): the pins replace the feet's contacts -->
-  <default><geom contype="0" conaffinity="1"/></default>
+  <!-- the 0.01 s control step as 20 substeps: the hips' limits (see ball_balance_xml's docstring) -->
+  <option timestep="0.0005" integrator="discrete" iterations="10" gravity="0 0 -9.81"/>
+  <default>
+    <!-- hard limits as PhysX's: as stiff as a 0.5 ms step resolves -->
+    <joint solreflimit="0.0005 1" solimplimit="0.9999 0.9999"/>
+    <!-- only the ball collides (with the tray, the legs and the ground): the pins replace the feet's contacts -->
+    <geom contype="0" conaffinity="1"/>
+  </default>
   <worldbody>
     <geom name="ground" type="plane" size="10 10 0.1"/>
     <body name="tray" pos="0 0 0.559117">
@@ -245,9 +268,8 @@ class BallBalance(BatchedTask):
     the ball is below 0.15 or at 499 steps. A world done at step k is reset before step k+1's action, which is
     dropped (the targets return to 0)."""
 
-    xml, substeps, max_episode_length, obs_dim, action_dim, nconmax, njmax = ball_balance_xml(), 4, 500, 24, 3, 8, 64
-    knees, sensors = [8, 10, 12], torch.tensor([[0.4 * math.cos(t), 0.4 * math.sin(t), 0.0] for t in
-                                                (0.0, 2 * math.pi / 3, 4 * math.pi / 3)])
+    xml, substeps, max_episode_length, obs_dim, action_dim, nconmax, njmax = ball_balance_xml(), 20, 500, 24, 3, 8, 64
+    sensors = torch.tensor([[0.4 * math.cos(t), 0.4 * math.sin(t), 0.0] for t in (0, 2 * math.pi / 3, 4 * math.pi / 3)])
 
     def __init__(self, num_envs, seed, device):
         super().__init__(num_envs, seed, device)
@@ -255,7 +277,8 @@ class BallBalance(BatchedTask):
         self.tray_mass, self.tray_inertia = float(self.mj_model.body_mass[tray]), torch.tensor(
             self.mj_model.body_inertia[tray], dtype=torch.float32, device=self.device)
         self.gravity = torch.tensor(self.mj_model.opt.gravity, dtype=torch.float32, device=self.device)
-        self.sensors = self.sensors.to(self.device)
+        self.sensors, self.timestep = self.sensors.to(self.device), float(self.mj_model.opt.timestep)
+        self.tray_xmat = self.warp.to_torch(self.data.xmat)[:, tray]  # a view: the pose of the last substep's start
         # the state a reset writes: the tray level at rest, every joint at 0; the ball's columns are drawn each step
         self.reset_qpos = torch.tensor(self.mj_model.qpos0, dtype=self.qpos.dtype, device=self.device).repeat(
             num_envs, 1)
@@ -280,22 +303,22 @@ class BallBalance(BatchedTask):
         distance = (ball - self.goal).norm(dim=1)
         reward = 1.0 / (1.0 + distance) / (1.0 + ball_velocity.norm(dim=1))
         done = (ball[:, 2] < 0.15) | (self.progress >= self.max_episode_length - 1)
-        obs = torch.cat([self.qpos[:, self.knees].float(), self.qvel[:, [k - 1 for k in self.knees]].float(), ball,
-                         ball_velocity, self.sensor_readings() / 20.0], 1)
+        # the knees: qpos 8, 10, 12 and qvel 7, 9, 11, as strided views (no index tensors)
+        obs = torch.cat([self.qpos[:, 8:13:2].float(), self.qvel[:, 7:12:2].float(), ball, ball_velocity,
+                         self.sensor_readings() / 20.0], 1)
         return self.end_step(obs, reward, done)
 
     def sensor_readings(self):
         """IsaacGym's three force sensors on the tray, (F, tau_0, tau_1, tau_2) in tray axes: the wrench the legs
-        and the ball put on the tray (the spec's safest choice: gravity excluded), from the tray's acceleration in
-        the last substep: F = m (a - g), tau = I alpha + w x I w about its centre, then each sensor's torque about
-        its own point."""
-        w, x, y, z = self.qpos[:, 3:7].float().unbind(1)
-        rotation = torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-                                2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-                                2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], 1).view(-1, 3, 3)
+        and the ball put on the tray (the spec's safest choice: gravity excluded), from the tray's motion over the
+        last substep in the state the solver saw at its start (its pose from the kinematics, its velocity v+ - h a;
+        the discrete integrator's qacc is (v+ - v) / h): F = m (a - g), tau = I alpha + w x I w about its centre
+        (whose principal axes are the tray's), then each sensor's torque about its own point."""
+        rotation = self.tray_xmat.float()  # world from tray axes
         world_force = self.tray_mass * (self.qacc[:, :3].float() - self.gravity)
         force = torch.einsum("nji,nj->ni", rotation, world_force)  # into tray axes
-        omega, alpha = self.qvel[:, 3:6].float(), self.qacc[:, 3:6].float()  # a free joint's are in body axes
+        alpha = self.qacc[:, 3:6].float()  # a free joint's angular velocity and acceleration are in body axes
+        omega = self.qvel[:, 3:6].float() - self.timestep * alpha
         torque = self.tray_inertia * alpha + torch.cross(omega, self.tray_inertia * omega, dim=1)
         torques = [torque + torch.cross(-s.expand_as(force), force, dim=1) for s in self.sensors]
         return torch.cat([force, *torques], 1)

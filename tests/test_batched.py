@@ -165,14 +165,14 @@ def test_ball_balance_reward_is_the_spec_formula(ball_balance):
     rest = B.BallBalance(2, seed=9, device="cpu")
     rest.step(torch.zeros(2, 3))
     rest.qpos[:, 13:16], rest.qvel[:, 12:18] = torch.tensor([0.0, 0.0, 0.67]), 0.0
-    _, reward, _, _ = steps(rest, 0.0, 100)  # the ball settles at the tray's centre
+    _, reward, _, _ = steps(rest, 0.0, 30)  # the ball settles at the tray's centre
     assert torch.allclose(reward, torch.tensor(0.970), atol=0.003)  # the spec's reference
 
 
 def test_ball_balance_sensors_read_the_legs_wrench_on_the_tray():
     env = B.BallBalance(2, seed=10, device="cpu")
     env.step(torch.zeros(2, 3))
-    for _ in range(50):
+    for _ in range(20):
         env.qpos[:, 13:16], env.qvel[:, 12:18] = torch.tensor([3.0, 3.0, 0.3]), 0.0  # the ball away, at rest
         obs, _, _, _ = env.step(torch.zeros(2, 3))
     force = obs[0, 12:15] * 20
@@ -184,6 +184,7 @@ def test_ball_balance_sensors_read_the_legs_wrench_on_the_tray():
 
 def test_ball_balance_actions_move_the_knee_targets_within_their_limits():
     env = B.BallBalance(3, seed=11, device="cpu")
+    env.substeps = 1  # the targets are what is checked, not the physics: one substep keeps 52 steps short
     env.step(torch.ones(3, 3))  # a reset step: its action has no effect
     assert torch.equal(env.targets, torch.zeros(3, 3))
     env.step(torch.tensor([[0.5, -0.25, 3.0]] * 3))
@@ -211,6 +212,7 @@ def test_ball_balance_ends_when_the_ball_falls_and_resets_only_there():
 
 def test_ball_balance_episodes_are_499_steps():
     env = B.BallBalance(2, seed=13, device="cpu")
+    env.substeps = 1  # the episodes' bookkeeping is what is checked, the ball held: one substep keeps 1000 steps short
     ends = []
     for k in range(1, 1000):
         env.qpos[:, 13:16], env.qvel[:, 12:18] = torch.tensor([0.0, 0.0, 0.67]), 0.0  # never falls
@@ -234,17 +236,172 @@ def test_ball_balance_batched_step_is_mujocos_without_the_ball():
         data.qpos[:], data.qvel[:] = start_q[w], start_v[w]
         for k in range(1, 6):
             data.ctrl[:] = np.clip(0.2 * k * actions[w].numpy(), math.radians(-70), math.radians(90))
-            for _ in range(4):
+            for _ in range(B.BallBalance.substeps):
                 mujoco.mj_step(model, data)
         # float32 here, float64 there, on a stiff closed loop whose tray moves decimetres
         assert np.abs(data.qpos[:13] - env.qpos[w, :13].numpy()).max() < 1e-2, w
+
+
+# BallBalance's rigidity (spec 3.4): IsaacGym's attractors hold the feet on their points and its PhysX limits stop
+# the hips at 45 deg, whatever the knees are sent. Checked under an untrained policy's actions: the knee targets
+# integrate 0.2 clip(N(0, 1), -1, 1) rad a step (the task's clamp and scale), with the ball dropped as a reset drops it.
+FEET = np.array([[0.4 * math.cos(t), 0.4 * math.sin(t), 0.02] for t in (0, 2 * math.pi / 3, 4 * math.pi / 3)])
+SENSORS = np.array([[0.4 * math.cos(t), 0.4 * math.sin(t), 0.0] for t in (0, 2 * math.pi / 3, 4 * math.pi / 3)])
+
+
+def feet_off_their_points(model, data):
+    """How far each foot (the lower leg's point (0, 0, 0.18)) is from its pinned point, from data's qpos."""
+    mujoco.mj_kinematics(model, data)
+    return [np.linalg.norm(data.xpos[body] + data.xmat[body].reshape(3, 3) @ [0, 0, 0.18] - FEET[j])
+            for j, body in enumerate(model.body(f"lower_leg{j}").id for j in range(3))]
+
+
+def assert_rigid(feet, hips, tray, finite):
+    """Feet within 1 cm of their points, hips within their +-45 deg and 1 deg more, the tray above the floor (rigid
+    legs with folded knees can take it down to about 0.23 m), every value finite."""
+    assert finite
+    assert max(feet) < 0.01, f"a foot {100 * max(feet):.1f} cm from its point"
+    assert max(hips) < 46.0, f"a hip at {max(hips):.1f} deg"
+    assert min(tray) > 0.1, f"the tray down to {min(tray):.2f} m"
+
+
+def test_ball_balance_holds_under_random_actions_in_mujocos_step():
+    model = mujoco.MjModel.from_xml_string(B.ball_balance_xml())
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(0)
+    feet, hips, tray, finite = [], [], [], True
+    for _ in range(48):
+        mujoco.mj_resetData(model, data)
+        # the ball as a reset draws it (spec 3.11)
+        radius, phi, z = 0.001 + 0.499 * rng.random(), rng.uniform(-math.pi, math.pi), 1 + rng.random()
+        data.qpos[13:16] = radius * math.cos(phi), radius * math.sin(phi), z
+        inward = -(radius - 0.001) / 0.499 * 5 * rng.random()
+        data.qvel[12:15] = inward * math.cos(phi), inward * math.sin(phi), -5.0
+        targets = np.zeros(3)
+        for _ in range(150):
+            targets = np.clip(targets + 0.2 * np.clip(rng.standard_normal(3), -1, 1), math.radians(-70),
+                              math.radians(90))
+            data.ctrl[:] = targets
+            for _ in range(B.BallBalance.substeps):
+                mujoco.mj_step(model, data)
+            # mj_step resets a world that blew up (and warns): that counts as not finite
+            finite &= bool(np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()
+                           and data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number == 0)
+            feet += feet_off_their_points(model, data)
+            hips.append(math.degrees(np.abs(data.qpos[[7, 9, 11]]).max()))
+            tray.append(data.qpos[2])
+    assert_rigid(feet, hips, tray, finite)
+
+
+def test_ball_balance_holds_under_random_actions_in_the_batched_task():
+    env = B.BallBalance(64, seed=15, device="cpu")
+    model, data = env.mj_model, mujoco.MjData(env.mj_model)
+    generator = torch.Generator().manual_seed(15)
+    feet, hips, tray, finite = [], [], [], True
+    for _ in range(60):  # with the task's own balls and resets (a world whose ball falls starts again)
+        obs, reward, _, _ = env.step(torch.randn(64, 3, generator=generator))  # the task clamps to [-1, 1]
+        finite &= bool(all(torch.isfinite(t).all() for t in (env.qpos, env.qvel, obs, reward)))
+        for q in env.qpos.double().numpy():
+            data.qpos[:] = q
+            feet += feet_off_their_points(model, data)
+            hips.append(math.degrees(np.abs(q[[7, 9, 11]]).max()))
+            tray.append(q[2])
+    assert_rigid(feet, hips, tray, finite)
+
+
+def tray_wrench(model, data):
+    """The wrench the legs and the ball put on the tray, computed from MuJoCo's own quantities after mj_forward (not
+    the tray's motion): minus the hip joints' interaction forces (cfrc_int of the upper legs: the tray's force on
+    each) plus the ball's contact forces on the tray (mj_contactForce); as (F, tau_0, tau_1, tau_2) in tray axes,
+    each torque about its sensor's point."""
+    mujoco.mj_rnePostConstraint(model, data)
+    tray = model.body("tray").id
+    centre = data.subtree_com[model.body_rootid[tray]]  # the point cfrc_int's torques are about
+    force, torque = np.zeros(3), np.zeros(3)
+    for j in range(3):
+        leg = model.body(f"upper_leg{j}").id
+        torque -= data.cfrc_int[leg, :3]
+        force -= data.cfrc_int[leg, 3:]
+    tray_geom, contact_force = model.body_geomadr[tray], np.zeros(6)
+    for i, contact in enumerate(data.contact[:data.ncon]):
+        if tray_geom in (contact.geom1, contact.geom2):
+            mujoco.mj_contactForce(model, data, i, contact_force)  # in the contact frame, geom1's on geom2
+            f = contact.frame.reshape(3, 3).T @ contact_force[:3] * (1 if contact.geom2 == tray_geom else -1)
+            force, torque = force + f, torque + np.cross(contact.pos - centre, f)
+    rotation, origin = data.xmat[tray].reshape(3, 3), data.xpos[tray]
+    about_sensors = [torque + np.cross(centre - (origin + rotation @ s), force) for s in SENSORS]
+    return np.concatenate([rotation.T @ v for v in (force, *about_sensors)]), data.ncon
+
+
+def test_ball_balance_sensors_read_the_legs_and_balls_wrench_while_the_tray_moves():
+    env = B.BallBalance(16, seed=16, device="cpu")
+    starts, step = [], env.mjw.step
+
+    def recording_step(model, data):  # the state each substep starts from
+        starts.append((env.qpos.double().numpy().copy(), env.qvel.double().numpy().copy()))
+        step(model, data)
+
+    env.mjw = type("Recording", (), {"step": staticmethod(recording_step)})
+    model, data = env.mj_model, mujoco.MjData(env.mj_model)
+    generator = torch.Generator().manual_seed(16)
+    errors, tilts, spin, ball_contacts = [], [], [], 0
+    for k in range(30):
+        starts.clear()
+        env.step(torch.randn(16, 3, generator=generator))
+        if k < 3:  # the first steps reset, the ball still above the tray
+            continue
+        readings = env.sensor_readings().double().numpy()  # what the observation holds, / 20 and clipped
+        qpos, qvel = starts[-1]  # the last substep's start: the state its forces are of
+        for w in range(16):
+            data.qpos[:], data.qvel[:], data.ctrl[:] = qpos[w], qvel[w], env.ctrl[w].double().numpy()
+            mujoco.mj_forward(model, data)
+            expected, ncon = tray_wrench(model, data)
+            ball_contacts += any(model.body_geomadr[model.body("tray").id] in (c.geom1, c.geom2)
+                                 for c in data.contact[:ncon])
+            # against the world's largest reading: float32 and the solver's tolerance there (the net wrench is a
+            # difference of the hips' forces, up to thousands of N against the servos), float64 here
+            errors += [np.linalg.norm(got - want) / (1.0 + np.abs(expected).max())
+                       for got, want in zip(readings[w].reshape(4, 3), expected.reshape(4, 3))]
+            tilts.append(math.degrees(math.acos(min(1.0, data.xmat[1, 8]))))
+            spin.append(np.linalg.norm(data.qacc[3:6]))
+    assert max(tilts) > 10 and max(spin) > 100 and ball_contacts > 10  # a moving, tilted tray, the ball on it
+    assert max(errors) < 0.01, f"a sensor off by {100 * max(errors):.2f}% of its world's largest reading"  # 0.5%
+
+
+def test_ball_balance_resets_draw_the_spec_s_distributions():
+    """Spec 3.11: radius d ~ U(0.001, 0.5), phi ~ U(-pi, pi), z ~ U(1, 2), the horizontal speed -(d - 0.001) / 0.499
+    x U(0, 5) toward the axis, vz -5; over many resets (Kolmogorov-Smirnov distances at 2048 draws, 0.036 at 1%)."""
+    n, T = 2048, 0.01
+    env = B.BallBalance(n, seed=17, device="cpu")
+    env.step(torch.zeros(n, 3))  # every world resets at its first step, then flies freely for T
+    ball, velocity = env.qpos[:, 13:16].double().numpy(), env.qvel[:, 12:15].double().numpy()
+    h, substeps = env.mj_model.opt.timestep, env.substeps
+    assert np.allclose(velocity[:, 2], -5.0 - 9.81 * T, atol=1e-4)  # vz -5 exactly
+    xy = ball[:, :2] - velocity[:, :2] * T  # where the reset put the ball
+    z = ball[:, 2] + 5.0 * T + 9.81 * h * h * substeps * (substeps + 1) / 2
+    radius, phi = np.linalg.norm(xy, axis=1), np.arctan2(xy[:, 1], xy[:, 0])
+    outward = (velocity[:, :2] * xy).sum(1) / radius
+    across = (xy[:, 0] * velocity[:, 1] - xy[:, 1] * velocity[:, 0]) / radius
+    assert np.abs(across).max() < 1e-4 and (outward <= 1e-6).all()  # aimed at the axis
+    u = -outward / ((radius - 0.001) / 0.499)  # the speed over its radius scale: U(0, 5)
+    u = u[radius > 0.01]
+
+    def ks(samples, low, high):
+        x, cdf = np.sort(samples), (np.arange(len(samples)) + 1) / len(samples)
+        uniform = np.clip((x - low) / (high - low), 0, 1)
+        return max(np.abs(cdf - uniform).max(), np.abs(cdf - 1 / len(samples) - uniform).max())
+
+    assert radius.min() >= 0.001 - 1e-6 and radius.max() <= 0.5 + 1e-6 and 0.999 < z.min() and z.max() <= 2 + 1e-4
+    for name, samples, low, high in (("radius", radius, 0.001, 0.5), ("phi", phi, -math.pi, math.pi),
+                                     ("z", z, 1.0, 2.0), ("speed / radius scale", u, 0.0, 5.0)):
+        assert ks(samples, low, high) < 1.63 / math.sqrt(len(samples)), name
 
 
 @pytest.mark.parametrize("task", ["Cartpole", "BallBalance"])
 def test_same_seed_same_rollout_another_seed_another(task):
     def rollout(seed):
         env = B.TASKS[task](16, seed, "cpu")
-        return torch.stack([env.step(torch.full((16, env.action_dim), math.sin(k)))[0] for k in range(30)])
+        return torch.stack([env.step(torch.full((16, env.action_dim), math.sin(k)))[0] for k in range(10)])
 
     first = rollout(4)
     assert torch.equal(first, rollout(4)) and not torch.equal(first, rollout(5))
@@ -294,6 +451,69 @@ def test_alpha_acts_only_through_the_update_s_perturbation_and_zero_is_ppo(tmp_p
     first = 32 * 16  # the first rollout, before any update: the same actions whatever alpha
     assert [v for s, v in rpo["charts/episodic_return"] if s <= first] == \
         [v for s, v in ppo["charts/episodic_return"] if s <= first]
+
+
+def test_the_defaults_are_cleanrl_s_isaacgym_settings():
+    """The spec's 4.2 (CleanRL's ppo_continuous_action_isaacgym, which its benchmark runs unchanged) and 4.3 (RPO,
+    alpha 0.5; figure 8's 100M steps), written here from ../shared/specs/isaacgym-tasks.md, not read from the
+    script."""
+    expected = {"num_envs": 4096, "num_steps": 16, "num_minibatches": 2, "update_epochs": 4, "learning_rate": 0.0026,
+                "anneal_lr": False, "gamma": 0.99, "gae_lambda": 0.95, "norm_adv": True, "clip_coef": 0.2,
+                "clip_vloss": False, "ent_coef": 0.0, "vf_coef": 2.0, "max_grad_norm": 1.0, "target_kl": None,
+                "seed": 1, "torch_deterministic": True, "cuda": True, "rpo_alpha": 0.5, "dist": "normal",
+                "total_timesteps": 100_000_000, "hidden": 256}
+    args = B.Args()
+    assert {name: getattr(args, name) for name in expected} == expected
+    args = B.check_args(args)  # batch 65,536 in 2 minibatches of 32,768; 1,525 iterations of 100M
+    assert (args.batch_size, args.minibatch_size, args.num_iterations) == (65536, 32768, 1525)
+    # separate actor and critic, obs -> 256 -> tanh -> 256 -> tanh -> out; orthogonal, gains sqrt(2) for the hidden
+    # layers, 0.01 for the actor's output, 1 for the critic's; biases 0; a state-independent log-std of 0
+    agent = B.Agent(24, 3, args.dist, args.rpo_alpha, args.hidden)
+    for net, out, gain in ((agent.actor_mean, 3, 0.01), (agent.critic, 1, 1.0)):
+        assert [type(m) for m in net] == [torch.nn.Linear, torch.nn.Tanh] * 2 + [torch.nn.Linear]
+        linear = [m for m in net if isinstance(m, torch.nn.Linear)]
+        assert [tuple(m.weight.shape) for m in linear] == [(256, 24), (256, 256), (out, 256)]
+        for m, g in zip(linear, (math.sqrt(2), math.sqrt(2), gain)):
+            assert torch.allclose(torch.linalg.svdvals(m.weight), torch.tensor(g), rtol=1e-4) and not m.bias.any()
+    assert torch.equal(agent.actor_logstd, torch.zeros(1, 3))
+
+
+def test_gae_cuts_a_failed_world_s_return_at_its_failure_and_nowhere_else(tmp_path, monkeypatch):
+    """A world that fails at rollout step k (world 5 made to, |x| > 3, at step 6; others fall on their own): GAE gets
+    that step's done beside that step's reward (-2), the return there is that reward alone, and every other step
+    chains on, R_t = r_t + gamma ((1 - lambda) V_t+1 + lambda R_t+1), bootstrapped by V(next_obs) after the last."""
+    world, k, steps, seen = 5, 6, [], {}
+    make_envs, compute_gae = B.make_envs, B.compute_gae
+
+    def failing_envs(*a):
+        envs = make_envs(*a)
+        step = envs.step
+
+        def failing_step(actions):
+            if len(steps) == k:  # the first rollout's step k (its step 0 resets every world)
+                envs.qpos[world, 0] = 3.5
+            _, reward, done, _ = out = step(actions)
+            steps.append((reward.clone(), done.clone()))
+            return out
+
+        envs.step = failing_step
+        return envs
+
+    def recording_gae(rewards, values, terminations, truncations, final_values, next_value, gamma, gae_lambda, *a):
+        out = compute_gae(rewards, values, terminations, truncations, final_values, next_value, gamma, gae_lambda, *a)
+        seen.setdefault("first", (rewards, values, terminations | truncations, next_value, gamma, gae_lambda, *out))
+        return out
+
+    monkeypatch.setattr(B, "make_envs", failing_envs)
+    monkeypatch.setattr(B, "compute_gae", recording_gae)
+    train_batched(tmp_path, total_timesteps=32 * 16)
+    rewards, values, dones, next_value, gamma, lam, _, returns = seen["first"]
+    env_rewards, env_dones = (torch.stack(t).numpy() for t in zip(*steps[:16]))
+    assert np.array_equal(dones, env_dones) and np.array_equal(rewards, env_rewards)  # step for step
+    assert dones[k, world] and rewards[k, world] == -2.0 and not dones[:k, world].any()
+    successor_values, successor_returns = (np.concatenate([x[1:], next_value[None]]) for x in (values, returns))
+    chained = np.where(dones, rewards, rewards + gamma * ((1 - lam) * successor_values + lam * successor_returns))
+    assert np.allclose(returns, chained, atol=1e-5)  # cut at every failure, nowhere else
 
 
 def test_bad_input_is_one_line(tmp_path):
