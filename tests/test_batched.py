@@ -1,6 +1,7 @@
 """rpo_continuous_batched.py: IsaacGym's Cartpole and BallBalance on batched MuJoCo Warp worlds, checked against the
 spec (../shared/specs/isaacgym-tasks.md) and against mujoco's own step; its training, PPO at alpha 0, resume."""
 
+import csv
 import math
 import random
 import shutil
@@ -627,7 +628,12 @@ def test_the_figure_8_preset_sweeps_both_tasks_at_100m_steps_and_plots_like_the_
                              text=True, timeout=600)
     assert plotted.returncode == 0, plotted.stderr
     table = (tmp_path / "figures" / "table.md").read_text()
-    assert "| Cartpole |" in table and "| BallBalance |" in table and "rpo_batched" in table
+    assert "| Cartpole |" in table and "rpo_batched" in table
+    # 32 control steps a world end no BallBalance episode (the ball stays on the rigid tray): its runs are listed
+    with open(tmp_path / "figures" / "runs.csv") as f:
+        listed = [(r["task"], r["method"], int(r["last_step"])) for r in csv.DictReader(f)]
+    expected = [(t, m, 1024) for t in ("BallBalance", "Cartpole") for m in ("ppo_batched", "rpo_batched") for _ in "12"]
+    assert sorted(listed) == sorted(expected)
     assert (tmp_path / "figures" / "returns.png").stat().st_size > 5000
 
 
