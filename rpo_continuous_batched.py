@@ -210,7 +210,7 @@ def ball_balance_xml():
     - the joint limits as stiff as the step resolves (solref = the substep, solimp 0.9999). A MuJoCo limit acts once
       the joint is past it, where PhysX's stops it there: a hip passes 45 deg by its speed (up to 30 rad/s) times
       the substep, for that substep. Hence 20 substeps of 0.5 ms a 0.01 s control step: at most 0.85 deg past.
-      (4 substeps, today's cost, hold the feet within 2 mm but let a hip pass 45 deg by up to 3.6.)
+      (4 substeps would cost a quarter as much and hold the feet within 2.2 mm, but let a hip pass by 3.6 deg.)
     - iterations 10, not 100: the Newton solve takes 6 at most here, and on the CPU mujoco_warp runs the discrete
       integrator's inner solve for all `iterations` (a GPU stops it at convergence).
     - a native cylinder for PhysX's 40-slice tray; MuJoCo's default contacts (friction 1, solref 0.02) for the ball,
