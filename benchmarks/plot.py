@@ -208,10 +208,9 @@ def final_table(runs):
     """[(task, method, n, mean, std)] of the final returns; std over seeds with ddof=1 (0 for one seed)."""
     rows = []
     for (task, method), seeds in sorted(runs.items()):
-        finals = np.array([final_return(s) for s in seeds.values()])
-        finals = finals[np.isfinite(finals)]
-        if len(finals):
-            rows.append((task, method, len(finals), finals.mean(), finals.std(ddof=1) if len(finals) > 1 else 0.0))
+        mean, std, n = mean_std([final_return(s) for s in seeds.values()])
+        if n:
+            rows.append((task, method, n, mean, std))
     return rows
 
 

@@ -174,13 +174,16 @@ class Job:
             "ppo_entropy_sweep.py", "ent_coefs")
         return [f"{self.method.exp_name}_ent{c:g}" for c in coefs]
 
+    def run_prefix(self, run_name):
+        """The start of the folder names of this job's run `run_name`: the unix time follows."""
+        return f"{self.env_id.replace('/', '-')}__{run_name}__{self.seed}__"
+
     def run_folders(self, out, run_name=None):
         """The folders in out of this job's runs (or of its run `run_name`), oldest first (a job rerun from scratch
         may have left more than one of a run)."""
-        env = self.env_id.replace("/", "-")
         folders = []
         for name in [run_name] if run_name else self.run_names():
-            prefix = f"{env}__{name}__{self.seed}__"
+            prefix = self.run_prefix(name)
             folders += [p for p in Path(out).glob(glob.escape(prefix) + "*") if p.name[len(prefix):].isdigit()]
         return sorted(folders, key=lambda p: int(p.name.rsplit("__", 1)[1]))
 
@@ -272,8 +275,7 @@ def refuse_changed(out, jobs):
 
     said = "; ".join(f"{flag} {shown(before)} then, {shown(now)} now" for flag, (before, now) in diff.items())
     more = f" (and {len(changed) - 1} more jobs)" if len(changed) > 1 else ""
-    env = job.env_id.replace("/", "-")
-    folders = " ".join(str(out / f"{env}__{name}__{job.seed}__*") for name in job.run_names())
+    folders = " ".join(str(out / f"{job.run_prefix(name)}*") for name in job.run_names())
     sys.exit(f"error: job {job.name}{more} in {out} ran another command ({said}); to run this one, pick another --out, "
              f"or remove {paths(out, job)[1]} and the job's run folders {folders}, or rerun with the flags it had")
 
