@@ -464,8 +464,8 @@ def train(args):
 # ======================================================================================================================
 EXIT_INTERRUPTED = 75  # the exit status of a run stopped by SIGTERM/SIGINT after its checkpoint (EX_TEMPFAIL)
 # the flags --resume lets change: they do not change the experiment
-RESUMABLE_CHANGES = {"cuda", "track", "wandb_project_name", "wandb_entity", "capture_video", "compile", "runs_dir",
-                     "checkpoint_every", "resume", "save_model", "eval_episodes", "eval_model"}
+RESUMABLE_CHANGES = {"cuda", "engine", "track", "wandb_project_name", "wandb_entity", "capture_video", "compile",
+                     "runs_dir", "checkpoint_every", "resume", "save_model", "eval_episodes", "eval_model"}
 # what torch.load(weights_only=True) may build beyond tensors and plain values: numpy's arrays, scalars and dtypes
 # (checkpoints and models hold nothing else; a file that asks for more is refused, its code never run)
 NUMPY_GLOBALS = [np.ndarray, np.dtype, np.ndarray.__reduce__(np.zeros(1))[0], np.float64(0).__reduce__()[0],

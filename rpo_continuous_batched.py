@@ -1,15 +1,16 @@
-"""RPO on batched simulators: IsaacGym's Cartpole and BallBalance (paper, figure 8) as thousands of MuJoCo Warp worlds.
+"""RPO on batched simulators: IsaacGym's Cartpole and BallBalance (paper, figure 8) as thousands of MuJoCo worlds.
 
 A single-file script in CleanRL's style, after CleanRL's `ppo_continuous_action_isaacgym.py` (whose settings are
 the defaults here, as `../shared/specs/isaacgym-tasks.md` records them) with RPO's perturbation (`rpo_alpha` 0.5);
 `--rpo-alpha 0` is PPO. It differs from `rpo_continuous.py` in the environments, the rollout and what hangs on
 them (checkpoints and evaluation without normalization statistics): the worlds are stepped together by `mujoco_warp`
-(on the GPU with --cuda when there is one, on the CPU otherwise), and their observations, rewards, resets and
-episode statistics stay torch tensors on that device; the Agent, the loss, GAE and the update step are the other
-scripts' own. The tasks keep IsaacGym's conventions: actions are clamped to [-1, 1] by
+on the GPU (--cuda, when there is one) or by MuJoCo's C step on the CPU (`--engine`), and their observations,
+rewards, resets and episode statistics stay torch tensors on that device; the Agent, the loss, GAE and the update
+step are the other scripts' own. The tasks keep IsaacGym's conventions: actions are clamped to [-1, 1] by
 the task, a world that ends returns its terminal observation and is reset on the next step, and timeouts count as
 terminations (neither reference trainer bootstraps them). No observation or reward normalization (CleanRL's).
-Needs `pip install ".[batched]"` (mujoco-warp, which brings warp-lang).
+On a GPU it needs `pip install ".[batched]"` (mujoco-warp, which brings warp-lang); `--cuda` is written for GPUs
+but has only been run on the CPU.
 
 Logged losses (`losses/*`) are means over every minibatch of the iteration. `charts/episodic_return` and
 `charts/episodic_length` are, at each rollout step where episodes ended, their mean over those episodes.
@@ -69,6 +70,7 @@ class Args:
     seed: int = 1  # seed of the experiment
     torch_deterministic: bool = True  # if toggled, `torch.backends.cudnn.deterministic=True`
     cuda: bool = True  # if toggled, cuda is used when available for simulation and learning (CPU otherwise)
+    engine: str = "auto"  # the worlds' simulator: warp (mujoco_warp), mujoco (MuJoCo's C step) or auto (warp on a GPU)
     track: bool = False  # if toggled, this experiment is tracked with Weights and Biases
     wandb_project_name: str = "rpo"  # the wandb project name
     wandb_entity: Optional[str] = None  # the entity (team) of the wandb project
@@ -86,38 +88,49 @@ class Args:
     num_iterations: tyro.conf.Suppress[int] = 0  # the number of iterations (computed in runtime)
 
 
-def make_envs(env_id, num_envs, seed, device):
-    """The task's batched worlds on `device`, their resets drawn from `seed`."""
-    return TASKS[env_id](num_envs, seed, device)
+def make_envs(env_id, num_envs, seed, device, engine="auto"):
+    """The task's batched worlds on `device`, their resets drawn from `seed`, stepped by `engine`: "auto" is
+    mujoco_warp on a GPU and MuJoCo's C step on the CPU (where it is faster than warp's CPU kernels)."""
+    if engine == "auto":
+        engine = "warp" if torch.device(device).type == "cuda" else "mujoco"
+    return TASKS[env_id](num_envs, seed, device, engine)
 
 
 class BatchedTask:
-    """num_envs worlds of one MJCF model stepped together by mujoco_warp; state, observations and rewards are torch
-    views of warp's arrays on the device. step(actions) -> (obs, reward, done, episode) in IsaacGym's order: clamp
-    the actions, the task's pre-physics, the substeps, then observations, reward and done; every world starts
-    flagged for reset, and a world flagged done at one step is reset on the next. `episode` is (return, length)
-    of the episodes that ended (valid where done), the done step's reward included."""
+    """num_envs worlds of one MJCF model stepped together by mujoco_warp (`engine` "warp": state, observations and
+    rewards are torch views of warp's arrays on the device) or by MuJoCo's C step (`engine` "mujoco", on the CPU).
+    step(actions) -> (obs, reward, done, episode) in IsaacGym's order: clamp the actions, the task's pre-physics,
+    the substeps, then observations, reward and done; every world starts flagged for reset, and a world flagged
+    done at one step is reset on the next. `episode` is (return, length) of the episodes that ended (valid where
+    done), the done step's reward included."""
 
     xml, substeps, max_episode_length, obs_dim, action_dim, nconmax, njmax = "", 1, 500, 0, 0, 0, 0
 
-    def __init__(self, num_envs, seed, device):
-        import warp
+    def __init__(self, num_envs, seed, device, engine="warp"):
+        self.num_envs, self.device, self.engine = num_envs, torch.device(device), engine
+        self.mj_model = model = mujoco.MjModel.from_xml_string(self.xml)
+        if engine == "mujoco":  # MuJoCo's C step world by world, on float32 tensors laid out as warp's arrays
+            self.worlds = [mujoco.MjData(model) for _ in range(num_envs)]
+            self.qpos = torch.tensor(model.qpos0, dtype=torch.float32).repeat(num_envs, 1)
+            self.qvel, self.qacc = torch.zeros(num_envs, model.nv), torch.zeros(num_envs, model.nv)
+            self.ctrl, self.xmat = torch.zeros(num_envs, model.nu), torch.zeros(num_envs, model.nbody, 3, 3)
+        else:
+            import warp
 
-        warp.config.log_level = warp.LOG_WARNING  # no per-module load lines; set before mujoco_warp builds its kernels
-        import mujoco_warp
+            warp.config.log_level = warp.LOG_WARNING  # no per-module load lines; set before mujoco_warp builds kernels
+            import mujoco_warp
 
-        self.warp, self.mjw, self.num_envs, self.device = warp, mujoco_warp, num_envs, torch.device(device)
-        self.warp_device = "cpu" if self.device.type == "cpu" else f"cuda:{self.device.index or 0}"
-        self.mj_model = mujoco.MjModel.from_xml_string(self.xml)
-        with warp.ScopedDevice(self.warp_device):
-            self.model = mujoco_warp.put_model(self.mj_model)
-            self.data = mujoco_warp.put_data(self.mj_model, mujoco.MjData(self.mj_model), nworld=num_envs,
-                                             nconmax=self.nconmax, njmax=self.njmax)
-        self.qpos, self.qvel, self.qacc, self.ctrl = (warp.to_torch(getattr(self.data, name))  # views, no copies
-                                                      for name in ("qpos", "qvel", "qacc", "ctrl"))
-        # on a GPU, warp's kernels go on torch's current stream (of now), ordered with the torch writes before and
-        # the reads after; warp's handle of it is made once
-        self.stream = warp.stream_from_torch(self.device) if self.device.type == "cuda" else None
+            self.warp, self.mjw = warp, mujoco_warp
+            self.warp_device = "cpu" if self.device.type == "cpu" else f"cuda:{self.device.index or 0}"
+            with warp.ScopedDevice(self.warp_device):
+                self.model = mujoco_warp.put_model(model)
+                self.data = mujoco_warp.put_data(model, mujoco.MjData(model), nworld=num_envs,
+                                                 nconmax=self.nconmax, njmax=self.njmax)
+            self.qpos, self.qvel, self.qacc, self.ctrl, self.xmat = (  # views, no copies
+                warp.to_torch(getattr(self.data, name)) for name in ("qpos", "qvel", "qacc", "ctrl", "xmat"))
+            # on a GPU, warp's kernels go on torch's current stream (of now), ordered with the torch writes before
+            # and the reads after; warp's handle of it is made once
+            self.stream = warp.stream_from_torch(self.device) if self.device.type == "cuda" else None
         self.generator = torch.Generator(self.device).manual_seed(seed)
         self.reset_buf = torch.ones(num_envs, dtype=torch.bool, device=self.device)
         self.progress = torch.zeros(num_envs, dtype=torch.long, device=self.device)
@@ -129,6 +142,14 @@ class BatchedTask:
         return torch.zeros(self.num_envs, self.obs_dim, device=self.device)
 
     def simulate(self):
+        if self.engine == "mujoco":
+            qpos, qvel, qacc, ctrl, xmat = (t.numpy() for t in (self.qpos, self.qvel, self.qacc, self.ctrl, self.xmat))
+            for i, data in enumerate(self.worlds):
+                data.qpos[:], data.qvel[:], data.ctrl[:] = qpos[i], qvel[i], ctrl[i]
+                for _ in range(self.substeps):
+                    mujoco.mj_step(self.mj_model, data)
+                qpos[i], qvel[i], qacc[i], xmat[i] = data.qpos, data.qvel, data.qacc, data.xmat.reshape(-1, 3, 3)
+            return
         stream = self.warp.ScopedStream(self.stream) if self.stream is not None else contextlib.nullcontext()
         with self.warp.ScopedDevice(self.warp_device), stream:
             for _ in range(self.substeps):
@@ -271,14 +292,14 @@ class BallBalance(BatchedTask):
     xml, substeps, max_episode_length, obs_dim, action_dim, nconmax, njmax = ball_balance_xml(), 20, 500, 24, 3, 8, 64
     sensors = torch.tensor([[0.4 * math.cos(t), 0.4 * math.sin(t), 0.0] for t in (0, 2 * math.pi / 3, 4 * math.pi / 3)])
 
-    def __init__(self, num_envs, seed, device):
-        super().__init__(num_envs, seed, device)
+    def __init__(self, num_envs, seed, device, engine="warp"):
+        super().__init__(num_envs, seed, device, engine)
         tray = self.mj_model.body("tray").id
         self.tray_mass, self.tray_inertia = float(self.mj_model.body_mass[tray]), torch.tensor(
             self.mj_model.body_inertia[tray], dtype=torch.float32, device=self.device)
         self.gravity = torch.tensor(self.mj_model.opt.gravity, dtype=torch.float32, device=self.device)
         self.sensors, self.timestep = self.sensors.to(self.device), float(self.mj_model.opt.timestep)
-        self.tray_xmat = self.warp.to_torch(self.data.xmat)[:, tray]  # a view: the pose of the last substep's start
+        self.tray_xmat = self.xmat[:, tray]  # a view: the pose of the last substep's start
         # the state a reset writes: the tray level at rest, every joint at 0; the ball's columns are drawn each step
         self.reset_qpos = torch.tensor(self.mj_model.qpos0, dtype=self.qpos.dtype, device=self.device).repeat(
             num_envs, 1)
@@ -484,7 +505,7 @@ def train(args):
     torch.set_num_threads(1)  # one intra-op thread: on 2 cores more ran slower, and it never fights the simulator
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
 
-    envs = make_envs(args.env_id, args.num_envs, run.reset_seed, device)
+    envs = make_envs(args.env_id, args.num_envs, run.reset_seed, device, args.engine)
     writer = run.open_writer()
     obs_dim, action_dim = envs.obs_dim, envs.action_dim
     agent = Agent(obs_dim, action_dim, args.dist, args.rpo_alpha, args.hidden).to(device)
@@ -620,8 +641,8 @@ def train(args):
 # ======================================================================================================================
 EXIT_INTERRUPTED = 75  # the exit status of a run stopped by SIGTERM/SIGINT after its checkpoint (EX_TEMPFAIL)
 # the flags --resume lets change: they do not change the experiment
-RESUMABLE_CHANGES = {"cuda", "track", "wandb_project_name", "wandb_entity", "capture_video", "compile", "runs_dir",
-                     "checkpoint_every", "resume", "save_model", "eval_episodes", "eval_model"}
+RESUMABLE_CHANGES = {"cuda", "engine", "track", "wandb_project_name", "wandb_entity", "capture_video", "compile",
+                     "runs_dir", "checkpoint_every", "resume", "save_model", "eval_episodes", "eval_model"}
 # what torch.load(weights_only=True) may build beyond tensors and plain values: numpy's arrays, scalars and dtypes
 # (checkpoints and models hold nothing else; a file that asks for more is refused, its code never run)
 NUMPY_GLOBALS = [np.ndarray, np.dtype, np.ndarray.__reduce__(np.zeros(1))[0], np.float64(0).__reduce__()[0],
@@ -642,9 +663,15 @@ def check_args(args):
     if args.env_id not in TASKS:
         sys.exit(f"error: unknown task --env-id {args.env_id!r}; this script runs {' or '.join(TASKS)} (the other "
                  "scripts run gymnasium's ids)")
-    if importlib.util.find_spec("mujoco_warp") is None:
-        sys.exit("error: rpo_continuous_batched.py needs mujoco-warp; fix: pip install \".[batched]\" (or pip install "
-                 "mujoco-warp)")
+    if args.engine not in ("auto", "warp", "mujoco"):
+        sys.exit(f"error: unknown --engine {args.engine!r}; choose auto, warp (mujoco_warp) or mujoco (MuJoCo's C "
+                 "step)")
+    on_gpu = args.cuda and torch.cuda.is_available()
+    if args.engine == "mujoco" and on_gpu:
+        sys.exit("error: --engine mujoco steps the worlds on the CPU; add --no-cuda, or use --engine warp on the GPU")
+    if (args.engine == "warp" or on_gpu) and importlib.util.find_spec("mujoco_warp") is None:
+        sys.exit("error: --engine warp (the default on a GPU) needs mujoco-warp; fix: pip install \".[batched]\" (or "
+                 "pip install mujoco-warp), or on the CPU --engine mujoco")
     if args.dist not in DISTRIBUTIONS:
         sys.exit(f"error: unknown --dist {args.dist!r}; choose one of {', '.join(DISTRIBUTIONS)}")
     if args.rpo_alpha < 0:
@@ -921,7 +948,7 @@ def restore_training(checkpoint, agent, adam):
 
 def evaluate(agent, args, episodes, seed, device, stop=()):
     """Returns of `episodes` episodes of the mean action, one per world of a new batch reset from `seed`."""
-    envs = make_envs(args.env_id, episodes, seed, device)
+    envs = make_envs(args.env_id, episodes, seed, device, args.engine)
     obs, returns = envs.reset(), torch.zeros(episodes, device=device)  # the first step resets every world
     finished = torch.zeros(episodes, dtype=torch.bool, device=device)
     while not finished.all() and not stop:

@@ -26,12 +26,15 @@ gives medians and the range of the training / raw ratio.
 `--batched` measures rpo_continuous_batched.py instead, for Cartpole and BallBalance at each of
 `--num-envs` (256, 1024 and 4096 worlds): the batched task step alone (physics, resets, rewards,
 observations; random actions) in world-steps/s, and training at the script's defaults but the world
-count, steady state as above, on the CPU, and on the GPU too when there is one.
+count, steady state as above, on the CPU with each simulator (`--engine warp` and `mujoco`), and on the
+GPU too (warp) when there is one. With `--baseline-rev` that commit's batched script runs right after
+each of this one's warp rows, for the ratio in one run.
 
-    python benchmarks/throughput.py --batched --iterations 3"""
+    python benchmarks/throughput.py --batched --iterations 3 --baseline-rev 411d126"""
 
 import argparse
 import importlib.util
+import inspect
 import os
 import subprocess
 import sys
@@ -144,38 +147,56 @@ def training_sps(path, env_id, steps, extra=()):
     return (last_step - first_step) / (last_time - first_time), last_sps, last_step / wall
 
 
-def batched_step_sps(env_id, num_envs, device, steps=50):
-    """World-steps/s of rpo_continuous_batched.py's task step alone, random actions, after a warm-up."""
+def batched_step_sps(module, env_id, num_envs, device, engine, world_steps=51200):
+    """World-steps/s of a batched script's task step alone, random actions, after a warm-up: about `world_steps`
+    of them (a few steps of many worlds, many of few)."""
     import torch
 
-    module = load(ROOT / BATCHED)
-    envs = module.make_envs(env_id, num_envs, 1, torch.device(device))
+    steps = max(4, world_steps // num_envs)
+    accepts_engine = "engine" in inspect.signature(module.make_envs).parameters  # not before the C step existed
+    envs = module.make_envs(env_id, num_envs, 1, torch.device(device), *[engine] * accepts_engine)
     actions = torch.rand(steps + 5, num_envs, envs.action_dim, device=device) * 2 - 1
     for action in actions[:5]:  # the first steps reset every world and load warp's kernels
         envs.step(action)
+    sync = envs.warp.synchronize if hasattr(envs, "warp") else lambda: None
+    sync()
     start = time.perf_counter()
     for action in actions[5:]:
         envs.step(action)
-    envs.warp.synchronize()
+    sync()
     return steps * num_envs / (time.perf_counter() - start)
 
 
 def batched_table(args):
+    """Each task, device, simulator and world count: the task step, then a training run, of this checkout's batched
+    script and, with --baseline-rev, of that commit's right after it (its simulator, warp, only)."""
     import torch
 
-    devices = ["cpu"] + ["cuda"] * torch.cuda.is_available()
-    print(f"rpo_continuous_batched.py, {args.iterations} iterations of 16 steps a run, {os.cpu_count()} cores")
-    print("| task | device | worlds | task step (world-steps/s) | training steps/s (steady) | charts/SPS (whole run) |")
-    print("|-|-|-|-|-|-|")
-    for env_id in ("Cartpole", "BallBalance"):
-        for device in devices:
-            for num_envs in args.num_envs:
-                stepped = batched_step_sps(env_id, num_envs, device)
-                flags = ["--num-envs", str(num_envs), "--cuda" if device == "cuda" else "--no-cuda", *args.extra]
-                steady, logged, _ = training_sps(ROOT / BATCHED, env_id,
-                                                 args.iterations * 16 * num_envs, flags)
-                print(f"| {env_id} | {device} | {num_envs} | {stepped:,.0f} | {steady:,.0f} | {logged:,.0f} |",
-                      flush=True)
+    with tempfile.TemporaryDirectory() as baseline_dir:
+        versions = {"": ROOT}
+        if args.baseline_rev:
+            checkout(args.baseline_rev, [BATCHED], Path(baseline_dir))
+            versions[f" @ {args.baseline_rev}"] = Path(baseline_dir)
+        modules = {version: load(folder / BATCHED) for version, folder in versions.items()}
+        print(f"{BATCHED}, {args.iterations} iterations of 16 steps a run, {os.cpu_count()} cores")
+        print("| task | device | engine | worlds | script | task step (world-steps/s) | training steps/s (steady) | "
+              "charts/SPS (whole run) |")
+        print("|-|-|-|-|-|-|-|-|")
+        devices = ["cpu"] + ["cuda"] * torch.cuda.is_available()
+        for env_id in ("Cartpole", "BallBalance"):
+            for device in devices:
+                for engine in ["warp", "mujoco"] if device == "cpu" else ["warp"]:
+                    for num_envs in args.num_envs:
+                        for version, module in modules.items():
+                            if version and engine != "warp":
+                                continue
+                            stepped = batched_step_sps(module, env_id, num_envs, device, engine)
+                            flags = ["--num-envs", str(num_envs), "--cuda" if device == "cuda" else "--no-cuda",
+                                     *["--engine", engine] * (not version), *args.extra]
+                            steady, logged, _ = training_sps(versions[version] / BATCHED, env_id,
+                                                             args.iterations * 16 * num_envs, flags)
+                            print(f"| {env_id} | {device} | {engine} | {num_envs} | {BATCHED}{version} | "
+                                  f"{stepped:,.0f} | {steady:,.0f} | {logged:,.0f} |", flush=True)
 
 
 def checkout(rev, scripts, into):

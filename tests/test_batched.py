@@ -21,6 +21,8 @@ pytest.importorskip("mujoco_warp")
 SCRIPT = "rpo_continuous_batched.py"
 B = load_script(SCRIPT)
 # a few iterations of every part of the loop, eager (compiling has its own tests)
+# the task tests run on both simulators: mujoco_warp's kernels (the GPU's code, here on the CPU) and MuJoCo's C step
+ENGINES = pytest.mark.parametrize("engine", ["warp", "mujoco"])
 TINY = ["--num-envs", "32", "--num-steps", "16", "--num-minibatches", "2", "--update-epochs", "2", "--no-compile"]
 
 
@@ -32,8 +34,9 @@ def steps(env, action, n):
 
 # Cartpole (spec section 2)
 
-def test_cartpole_first_step_resets_every_world_into_the_spec_ranges():
-    env = B.Cartpole(256, seed=1, device="cpu")
+@ENGINES
+def test_cartpole_first_step_resets_every_world_into_the_spec_ranges(engine):
+    env = B.Cartpole(256, seed=1, device="cpu", engine=engine)
     assert torch.equal(env.reset(), torch.zeros(256, 4))  # IsaacGym's reset(): the zero buffer
     obs, reward, done, _ = env.step(torch.zeros(256, 1))
     assert not done.any() and (env.progress == 0).all()
@@ -42,8 +45,9 @@ def test_cartpole_first_step_resets_every_world_into_the_spec_ranges():
     assert obs[:, 0].std() > 0.03 and abs(np.corrcoef(obs[:, 0], obs[:, 2])[0, 1]) < 0.2  # per world and state
 
 
-def test_cartpole_reward_is_the_spec_formula():
-    env = B.Cartpole(64, seed=2, device="cpu")
+@ENGINES
+def test_cartpole_reward_is_the_spec_formula(engine):
+    env = B.Cartpole(64, seed=2, device="cpu", engine=engine)
     env.step(torch.zeros(64, 1))
     env.qpos[:, 0], env.qpos[:, 1] = torch.linspace(-1, 1, 64), torch.linspace(-0.5, 0.5, 64)
     env.qvel[:, 0], env.qvel[:, 1] = torch.linspace(2, -2, 64), torch.linspace(-1, 3, 64)
@@ -57,16 +61,18 @@ def test_cartpole_reward_is_the_spec_formula():
     assert torch.allclose(reward, torch.ones(64), atol=1e-4)  # upright and still: the maximum, 1
 
 
-def test_cartpole_force_is_400_newtons_times_the_clamped_action():
-    env = B.Cartpole(3, seed=3, device="cpu")
+@ENGINES
+def test_cartpole_force_is_400_newtons_times_the_clamped_action(engine):
+    env = B.Cartpole(3, seed=3, device="cpu", engine=engine)
     env.step(torch.zeros(3, 1))
     env.step(torch.tensor([[0.5], [2.0], [-7.0]]))
     assert torch.allclose(env.ctrl[:, 0], torch.tensor([0.5, 1.0, -1.0]))
     assert B.mujoco.MjModel.from_xml_string(B.CARTPOLE_XML).actuator_gear[0, 0] == 400
 
 
-def test_cartpole_failure_pays_minus_two_and_resets_on_the_next_step_only_there():
-    env = B.Cartpole(64, seed=4, device="cpu")
+@ENGINES
+def test_cartpole_failure_pays_minus_two_and_resets_on_the_next_step_only_there(engine):
+    env = B.Cartpole(64, seed=4, device="cpu", engine=engine)
     env.step(torch.zeros(64, 1))
     env.qpos[5, 0], env.qpos[9, 1] = 3.5, 1.7  # beyond |x| 3, beyond |theta| pi/2
     obs, reward, done, (returns, lengths) = env.step(torch.zeros(64, 1))
@@ -78,16 +84,18 @@ def test_cartpole_failure_pays_minus_two_and_resets_on_the_next_step_only_there(
     assert (env.progress[[i for i in range(64) if i not in (5, 9)]] == 2).all()
 
 
-def test_cartpole_observations_are_clipped_but_not_the_reward():
-    env = B.Cartpole(2, seed=5, device="cpu")
+@ENGINES
+def test_cartpole_observations_are_clipped_but_not_the_reward(engine):
+    env = B.Cartpole(2, seed=5, device="cpu", engine=engine)
     env.step(torch.zeros(2, 1))
     env.qvel[0, 1] = 40.0
     obs, reward, _, _ = env.step(torch.zeros(2, 1))
     assert obs[0, 3] == 5.0 and reward[0] < 1 - 0.005 * 30
 
 
-def test_cartpole_episodes_are_500_steps():
-    env = B.Cartpole(4, seed=6, device="cpu")
+@ENGINES
+def test_cartpole_episodes_are_500_steps(engine):
+    env = B.Cartpole(4, seed=6, device="cpu", engine=engine)
     lengths, ends, returns = [], [], []
     for k in range(1, 1100):
         env.qpos.zero_()  # held upright: only the timeout ends an episode
@@ -101,7 +109,7 @@ def test_cartpole_episodes_are_500_steps():
 
 
 def test_cartpole_batched_step_is_mujocos():
-    env = B.Cartpole(8, seed=7, device="cpu")
+    env = B.Cartpole(8, seed=7, device="cpu", engine="warp")
     env.step(torch.zeros(8, 1))
     start_q, start_v = env.qpos.double().numpy().copy(), env.qvel.double().numpy().copy()
     actions = torch.linspace(-0.02, 0.02, 8)[:, None]  # small: no world fails (a reset would overwrite it)
@@ -118,9 +126,9 @@ def test_cartpole_batched_step_is_mujocos():
 
 # BallBalance (spec section 3)
 
-@pytest.fixture(scope="module")
-def ball_balance():
-    env = B.BallBalance(128, seed=8, device="cpu")
+@pytest.fixture(scope="module", params=["warp", "mujoco"])
+def ball_balance(request):
+    env = B.BallBalance(128, seed=8, device="cpu", engine=request.param)
     return env, env.step(torch.zeros(128, 3))
 
 
@@ -163,15 +171,16 @@ def test_ball_balance_reward_is_the_spec_formula(ball_balance):
     ball, velocity = env.qpos[:, 13:16], env.qvel[:, 12:15]  # unclipped, as the reward sees them
     expected = 1 / (1 + (ball - torch.tensor([0, 0, 0.7])).norm(dim=1)) / (1 + velocity.norm(dim=1))
     assert torch.allclose(reward, expected, atol=1e-6)
-    rest = B.BallBalance(2, seed=9, device="cpu")
+    rest = B.BallBalance(2, seed=9, device="cpu", engine=env.engine)
     rest.step(torch.zeros(2, 3))
     rest.qpos[:, 13:16], rest.qvel[:, 12:18] = torch.tensor([0.0, 0.0, 0.67]), 0.0
     _, reward, _, _ = steps(rest, 0.0, 30)  # the ball settles at the tray's centre
     assert torch.allclose(reward, torch.tensor(0.970), atol=0.003)  # the spec's reference
 
 
-def test_ball_balance_sensors_read_the_legs_wrench_on_the_tray():
-    env = B.BallBalance(2, seed=10, device="cpu")
+@ENGINES
+def test_ball_balance_sensors_read_the_legs_wrench_on_the_tray(engine):
+    env = B.BallBalance(2, seed=10, device="cpu", engine=engine)
     env.step(torch.zeros(2, 3))
     for _ in range(20):
         env.qpos[:, 13:16], env.qvel[:, 12:18] = torch.tensor([3.0, 3.0, 0.3]), 0.0  # the ball away, at rest
@@ -183,8 +192,9 @@ def test_ball_balance_sensors_read_the_legs_wrench_on_the_tray():
         assert torch.allclose(obs[0, 15 + 3 * j:18 + 3 * j] * 20, torch.cross(force, s, dim=0), atol=0.02), j
 
 
-def test_ball_balance_actions_move_the_knee_targets_within_their_limits():
-    env = B.BallBalance(3, seed=11, device="cpu")
+@ENGINES
+def test_ball_balance_actions_move_the_knee_targets_within_their_limits(engine):
+    env = B.BallBalance(3, seed=11, device="cpu", engine=engine)
     env.substeps = 1  # the targets are what is checked, not the physics: one substep keeps 52 steps short
     env.step(torch.ones(3, 3))  # a reset step: its action has no effect
     assert torch.equal(env.targets, torch.zeros(3, 3))
@@ -197,8 +207,9 @@ def test_ball_balance_actions_move_the_knee_targets_within_their_limits():
     assert torch.equal(env.ctrl, env.targets)
 
 
-def test_ball_balance_ends_when_the_ball_falls_and_resets_only_there():
-    env = B.BallBalance(8, seed=12, device="cpu")
+@ENGINES
+def test_ball_balance_ends_when_the_ball_falls_and_resets_only_there(engine):
+    env = B.BallBalance(8, seed=12, device="cpu", engine=engine)
     env.step(torch.zeros(8, 3))
     env.step(torch.ones(8, 3))
     env.qpos[3, 13:16] = torch.tensor([2.0, 0.0, 0.12])  # world 3's ball on the floor
@@ -211,8 +222,9 @@ def test_ball_balance_ends_when_the_ball_falls_and_resets_only_there():
     assert torch.allclose(env.targets[0], (targets_before[0] + 0.2).clamp(max=math.radians(90)))
 
 
-def test_ball_balance_episodes_are_499_steps():
-    env = B.BallBalance(2, seed=13, device="cpu")
+@ENGINES
+def test_ball_balance_episodes_are_499_steps(engine):
+    env = B.BallBalance(2, seed=13, device="cpu", engine=engine)
     env.substeps = 1  # the episodes' bookkeeping is what is checked, the ball held: one substep keeps 1000 steps short
     ends = []
     for k in range(1, 1000):
@@ -224,7 +236,7 @@ def test_ball_balance_episodes_are_499_steps():
 
 
 def test_ball_balance_batched_step_is_mujocos_without_the_ball():
-    env = B.BallBalance(4, seed=14, device="cpu")
+    env = B.BallBalance(4, seed=14, device="cpu", engine="warp")
     env.step(torch.zeros(4, 3))
     env.qpos[:, 13:16], env.qvel[:, 12:18] = torch.tensor([3.0, 3.0, 0.3]), 0.0
     start_q, start_v = env.qpos.double().numpy().copy(), env.qvel.double().numpy().copy()
@@ -294,8 +306,9 @@ def test_ball_balance_holds_under_random_actions_in_mujocos_step():
     assert_rigid(feet, hips, tray, finite)
 
 
-def test_ball_balance_holds_under_random_actions_in_the_batched_task():
-    env = B.BallBalance(64, seed=15, device="cpu")
+@ENGINES
+def test_ball_balance_holds_under_random_actions_in_the_batched_task(engine):
+    env = B.BallBalance(64, seed=15, device="cpu", engine=engine)
     model, data = env.mj_model, mujoco.MjData(env.mj_model)
     generator = torch.Generator().manual_seed(15)
     feet, hips, tray, finite = [], [], [], True
@@ -334,25 +347,35 @@ def tray_wrench(model, data):
     return np.concatenate([rotation.T @ v for v in (force, *about_sensors)]), data.ncon
 
 
-def test_ball_balance_sensors_read_the_legs_and_balls_wrench_while_the_tray_moves():
-    env = B.BallBalance(16, seed=16, device="cpu")
-    starts, step = [], env.mjw.step
+@ENGINES
+def test_ball_balance_sensors_read_the_legs_and_balls_wrench_while_the_tray_moves(engine, monkeypatch):
+    env = B.BallBalance(16, seed=16, device="cpu", engine=engine)
+    starts = {}  # the state each world's substep starts from, of its last substep
+    if engine == "warp":
+        step = env.mjw.step
 
-    def recording_step(model, data):  # the state each substep starts from
-        starts.append((env.qpos.double().numpy().copy(), env.qvel.double().numpy().copy()))
-        step(model, data)
+        def recording_step(model, data):
+            starts.update(enumerate(zip(env.qpos.double().numpy().copy(), env.qvel.double().numpy().copy())))
+            step(model, data)
 
-    env.mjw = type("Recording", (), {"step": staticmethod(recording_step)})
+        env.mjw = type("Recording", (), {"step": staticmethod(recording_step)})
+    else:
+        step, world = mujoco.mj_step, {id(data): w for w, data in enumerate(env.worlds)}
+
+        def recording_step(model, data):
+            starts[world[id(data)]] = data.qpos.copy(), data.qvel.copy()
+            step(model, data)
+
+        monkeypatch.setattr(mujoco, "mj_step", recording_step)
     model, data = env.mj_model, mujoco.MjData(env.mj_model)
     generator = torch.Generator().manual_seed(16)
     errors, tilts, spin, ball_contacts = [], [], [], 0
     for k in range(30):
-        starts.clear()
         env.step(torch.randn(16, 3, generator=generator))
         if k < 3:  # the first steps reset, the ball still above the tray
             continue
         readings = env.sensor_readings().double().numpy()  # what the observation holds, / 20 and clipped
-        qpos, qvel = starts[-1]  # the last substep's start: the state its forces are of
+        qpos, qvel = zip(*(starts[w] for w in range(16)))  # the last substep's start: the state its forces are of
         for w in range(16):
             data.qpos[:], data.qvel[:], data.ctrl[:] = qpos[w], qvel[w], env.ctrl[w].double().numpy()
             mujoco.mj_forward(model, data)
@@ -369,11 +392,12 @@ def test_ball_balance_sensors_read_the_legs_and_balls_wrench_while_the_tray_move
     assert max(errors) < 0.01, f"a sensor off by {100 * max(errors):.2f}% of its world's largest reading"  # 0.5%
 
 
-def test_ball_balance_resets_draw_the_spec_s_distributions():
+@ENGINES
+def test_ball_balance_resets_draw_the_spec_s_distributions(engine):
     """Spec 3.11: radius d ~ U(0.001, 0.5), phi ~ U(-pi, pi), z ~ U(1, 2), the horizontal speed -(d - 0.001) / 0.499
     x U(0, 5) toward the axis, vz -5; over many resets (Kolmogorov-Smirnov distances at 2048 draws, 0.036 at 1%)."""
     n, T = 2048, 0.01
-    env = B.BallBalance(n, seed=17, device="cpu")
+    env = B.BallBalance(n, seed=17, device="cpu", engine=engine)
     env.step(torch.zeros(n, 3))  # every world resets at its first step, then flies freely for T
     ball, velocity = env.qpos[:, 13:16].double().numpy(), env.qvel[:, 12:15].double().numpy()
     h, substeps = env.mj_model.opt.timestep, env.substeps
@@ -398,10 +422,11 @@ def test_ball_balance_resets_draw_the_spec_s_distributions():
         assert ks(samples, low, high) < 1.63 / math.sqrt(len(samples)), name
 
 
+@ENGINES
 @pytest.mark.parametrize("task", ["Cartpole", "BallBalance"])
-def test_same_seed_same_rollout_another_seed_another(task):
+def test_same_seed_same_rollout_another_seed_another(task, engine):
     def rollout(seed):
-        env = B.TASKS[task](16, seed, "cpu")
+        env = B.TASKS[task](16, seed, "cpu", engine)
         return torch.stack([env.step(torch.full((16, env.action_dim), math.sin(k)))[0] for k in range(10)])
 
     first = rollout(4)
@@ -520,20 +545,39 @@ def test_gae_cuts_a_failed_world_s_return_at_its_failure_and_nowhere_else(tmp_pa
 def test_bad_input_is_one_line(tmp_path):
     for flags, expected in ((["--env-id", "Ant"], "unknown task --env-id 'Ant'"),
                             (["--num-envs", "33", "--num-steps", "1"], "does not divide the batch of 33"),
-                            (["--total-timesteps", "100"], "is less than one rollout")):
+                            (["--total-timesteps", "100"], "is less than one rollout"),
+                            (["--engine", "physx"], "unknown --engine 'physx'")):
         result = run_script(SCRIPT, *flags, cwd=tmp_path)
         assert result.returncode == 1 and expected in result.stderr and len(result.stderr.strip().splitlines()) == 1
 
 
-def test_missing_mujoco_warp_is_one_line_naming_the_fix(tmp_path):
+def test_without_mujoco_warp_the_cpu_trains_and_warp_is_one_line_naming_the_fix(tmp_path):
     hide = tmp_path / "hide"
     hide.mkdir()
-    (hide / "sitecustomize.py").write_text(
-        "import importlib.util, sys\n_find = importlib.util.find_spec\n"
+    (hide / "sitecustomize.py").write_text(  # as if mujoco-warp and warp-lang were not installed
+        "import sys\nsys.modules['mujoco_warp'] = sys.modules['warp'] = None\n"
+        "import importlib.util\n_find = importlib.util.find_spec\n"
         "importlib.util.find_spec = lambda name, *a: None if name == 'mujoco_warp' else _find(name, *a)\n")
-    result = run_script(SCRIPT, cwd=tmp_path, env={"PYTHONPATH": str(hide)})
+    result = run_script(SCRIPT, "--engine", "warp", cwd=tmp_path, env={"PYTHONPATH": str(hide)})
     assert result.returncode == 1 and 'pip install ".[batched]"' in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
+    result = run_script(SCRIPT, *TINY, "--total-timesteps", str(32 * 16), cwd=tmp_path, env={"PYTHONPATH": str(hide)})
+    assert result.returncode == 0, result.stderr  # auto on the CPU: MuJoCo's C step, no warp imported
+
+
+def test_the_c_step_runs_the_worlds_as_mujoco_warp_does():
+    """The same Cartpole worlds, resets and actions on both simulators: the same episodes (both keep float32 states),
+    through 120 steps of random actions and over a hundred failures and resets."""
+    envs = [B.Cartpole(16, seed=3, device="cpu", engine=engine) for engine in ("warp", "mujoco")]
+    assert not hasattr(envs[1], "data") and envs[1].qpos.dtype == envs[0].qpos.dtype  # no warp arrays behind it
+    generator, dones = torch.Generator().manual_seed(0), 0
+    for _ in range(120):
+        action = torch.randn(16, 1, generator=generator)
+        (obs_w, reward_w, done_w, _), (obs_c, reward_c, done_c, _) = (env.step(action) for env in envs)
+        assert torch.equal(done_w, done_c)
+        assert (obs_w - obs_c).abs().max() < 1e-4 and (reward_w - reward_c).abs().max() < 1e-4  # 1.6e-5 measured
+        dones += int(done_w.sum())
+    assert dones > 100
 
 
 def test_sigterm_then_resume_continues_the_run(tmp_path):
@@ -582,8 +626,8 @@ def test_resume_restores_the_agent_adam_and_generators_before_the_worlds_reset(t
     class Checked(Exception):
         pass
 
-    def checking_envs(env_id, num_envs, seed, device):
-        envs = make_envs(env_id, num_envs, seed, device)
+    def checking_envs(env_id, num_envs, seed, device, engine):
+        envs = make_envs(env_id, num_envs, seed, device, engine)
 
         def checked_reset():
             for name, value in saved["agent"].items():
@@ -643,9 +687,10 @@ def test_the_throughput_table_of_the_batched_script(tmp_path):
                             capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-2000:]
     header, _, *rows = [line.strip("| ").split(" | ") for line in result.stdout.splitlines() if line.startswith("|")]
-    assert header[:4] == ["task", "device", "worlds", "task step (world-steps/s)"]
-    assert [row[:3] for row in rows] == [["Cartpole", "cpu", "32"], ["BallBalance", "cpu", "32"]]
-    assert all(float(cell.replace(",", "")) > 0 for row in rows for cell in row[3:])
+    assert header[:6] == ["task", "device", "engine", "worlds", "script", "task step (world-steps/s)"]
+    assert [row[:4] for row in rows] == [[task, "cpu", engine, "32"] for task in ("Cartpole", "BallBalance")
+                                         for engine in ("warp", "mujoco")]
+    assert all(float(cell.replace(",", "")) > 0 for row in rows for cell in row[5:])
 
 
 @pytest.mark.slow
