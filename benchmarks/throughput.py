@@ -148,11 +148,11 @@ def training_sps(path, env_id, steps, extra=()):
 
 
 def batched_step_sps(module, env_id, num_envs, device, engine, world_steps=51200):
-    """World-steps/s of a batched script's task step alone, random actions, after a warm-up: about `world_steps`
-    of them (a few steps of many worlds, many of few)."""
+    """World-steps/s of a batched script's task step alone, random actions, after a warm-up: 50 steps, or fewer
+    (at least 4) to keep to `world_steps` of many worlds."""
     import torch
 
-    steps = max(4, world_steps // num_envs)
+    steps = max(4, min(50, world_steps // num_envs))
     accepts_engine = "engine" in inspect.signature(module.make_envs).parameters  # not before the C step existed
     envs = module.make_envs(env_id, num_envs, 1, torch.device(device), *[engine] * accepts_engine)
     actions = torch.rand(steps + 5, num_envs, envs.action_dim, device=device) * 2 - 1
