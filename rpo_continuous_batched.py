@@ -90,9 +90,10 @@ class Args:
 
 def make_envs(env_id, num_envs, seed, device, engine="auto"):
     """The task's batched worlds on `device`, their resets drawn from `seed`, stepped by `engine`: "auto" is
-    mujoco_warp on a GPU and MuJoCo's C step on the CPU (where it is faster than warp's CPU kernels)."""
+    mujoco_warp on a GPU and, on the CPU, the faster simulator for the task (warp for Cartpole, MuJoCo's C step
+    for BallBalance)."""
     if engine == "auto":
-        engine = "warp" if torch.device(device).type == "cuda" else "mujoco"
+        engine = "warp" if torch.device(device).type == "cuda" else TASKS[env_id].cpu_engine
     return TASKS[env_id](num_envs, seed, device, engine)
 
 
@@ -105,6 +106,7 @@ class BatchedTask:
     done), the done step's reward included."""
 
     xml, substeps, max_episode_length, obs_dim, action_dim, nconmax, njmax = "", 1, 500, 0, 0, 0, 0
+    cpu_engine = "warp"  # --engine auto's simulator on the CPU: the faster one for the task here (docs/batched.md)
 
     def __init__(self, num_envs, seed, device, engine="warp"):
         self.num_envs, self.device, self.engine = num_envs, torch.device(device), engine
@@ -290,6 +292,7 @@ class BallBalance(BatchedTask):
     dropped (the targets return to 0)."""
 
     xml, substeps, max_episode_length, obs_dim, action_dim, nconmax, njmax = ball_balance_xml(), 20, 500, 24, 3, 8, 64
+    cpu_engine = "mujoco"  # 20 substeps of a closed loop: MuJoCo's C step ran 3-5x warp's CPU kernels
     sensors = torch.tensor([[0.4 * math.cos(t), 0.4 * math.sin(t), 0.0] for t in (0, 2 * math.pi / 3, 4 * math.pi / 3)])
 
     def __init__(self, num_envs, seed, device, engine="warp"):
@@ -669,9 +672,11 @@ def check_args(args):
     on_gpu = args.cuda and torch.cuda.is_available()
     if args.engine == "mujoco" and on_gpu:
         sys.exit("error: --engine mujoco steps the worlds on the CPU; add --no-cuda, or use --engine warp on the GPU")
-    if (args.engine == "warp" or on_gpu) and importlib.util.find_spec("mujoco_warp") is None:
-        sys.exit("error: --engine warp (the default on a GPU) needs mujoco-warp; fix: pip install \".[batched]\" (or "
-                 "pip install mujoco-warp), or on the CPU --engine mujoco")
+    auto = "warp" if on_gpu else TASKS[args.env_id].cpu_engine
+    if (args.engine if args.engine != "auto" else auto) == "warp" and importlib.util.find_spec("mujoco_warp") is None:
+        sys.exit(f"error: {args.env_id} on --engine warp (auto's choice on a GPU, and for Cartpole on the CPU) needs "
+                 "mujoco-warp; fix: pip install \".[batched]\" (or pip install mujoco-warp), or on the CPU --engine "
+                 "mujoco")
     if args.dist not in DISTRIBUTIONS:
         sys.exit(f"error: unknown --dist {args.dist!r}; choose one of {', '.join(DISTRIBUTIONS)}")
     if args.rpo_alpha < 0:

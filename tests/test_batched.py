@@ -551,18 +551,21 @@ def test_bad_input_is_one_line(tmp_path):
         assert result.returncode == 1 and expected in result.stderr and len(result.stderr.strip().splitlines()) == 1
 
 
-def test_without_mujoco_warp_the_cpu_trains_and_warp_is_one_line_naming_the_fix(tmp_path):
+def test_without_mujoco_warp_the_c_step_trains_and_warp_is_one_line_naming_the_fix(tmp_path):
     hide = tmp_path / "hide"
     hide.mkdir()
     (hide / "sitecustomize.py").write_text(  # as if mujoco-warp and warp-lang were not installed
         "import sys\nsys.modules['mujoco_warp'] = sys.modules['warp'] = None\n"
         "import importlib.util\n_find = importlib.util.find_spec\n"
         "importlib.util.find_spec = lambda name, *a: None if name == 'mujoco_warp' else _find(name, *a)\n")
-    result = run_script(SCRIPT, "--engine", "warp", cwd=tmp_path, env={"PYTHONPATH": str(hide)})
-    assert result.returncode == 1 and 'pip install ".[batched]"' in result.stderr
-    assert len(result.stderr.strip().splitlines()) == 1
-    result = run_script(SCRIPT, *TINY, "--total-timesteps", str(32 * 16), cwd=tmp_path, env={"PYTHONPATH": str(hide)})
-    assert result.returncode == 0, result.stderr  # auto on the CPU: MuJoCo's C step, no warp imported
+    for flags in (["--engine", "warp", "--env-id", "BallBalance"], []):  # auto runs Cartpole on warp
+        result = run_script(SCRIPT, *flags, cwd=tmp_path, env={"PYTHONPATH": str(hide)})
+        assert result.returncode == 1 and 'pip install ".[batched]"' in result.stderr
+        assert len(result.stderr.strip().splitlines()) == 1
+    for flags in (["--env-id", "BallBalance"], ["--engine", "mujoco"]):  # MuJoCo's C step: no warp imported
+        result = run_script(SCRIPT, *TINY, *flags, "--total-timesteps", str(32 * 16), cwd=tmp_path,
+                            env={"PYTHONPATH": str(hide)})
+        assert result.returncode == 0, result.stderr
 
 
 def test_the_c_step_runs_the_worlds_as_mujoco_warp_does():
