@@ -8,7 +8,7 @@ ROOT = Path(__file__).resolve().parent.parent
 # the five scripts, in the order of the issues that add them; any not yet written is skipped
 ALL_SCRIPTS = ["ppo_continuous.py", "rpo_continuous.py", "rpo_anneal.py", "ppo_entropy_sweep.py", "rad_drac_ppo.py"]
 SCRIPTS = [s for s in ALL_SCRIPTS if (ROOT / s).exists()]
-# the sixth: IsaacGym's tasks on batched MuJoCo Warp worlds (tested apart: its tasks are not gymnasium's)
+# the sixth: IsaacGym's tasks as batched MuJoCo worlds (tested apart: its tasks are not gymnasium's)
 BATCHED = "rpo_continuous_batched.py"
 # the flags that make a script train a single run (the sweep trains one per coefficient)
 ONE_RUN = {"ppo_entropy_sweep.py": ["--ent-coefs", "0.01"]}

@@ -139,7 +139,7 @@ PRESETS = {
     "dists": ("figures 5, 16-19: Gaussian, Laplace and Gumbel, each with (RPO) and without (PPO) perturbation",
               [f"{b}_{d}" for b in ("ppo", "rpo") for d in ("normal", "laplace", "gumbel")],
               GYM + ["HalfCheetah-v4", "Hopper-v4", "Walker2d-v4", "Ant-v4", "AntBulletEnv-v0", "HopperBulletEnv-v0"]),
-    "isaacgym": ("figure 8: IsaacGym's Cartpole and BallBalance on batched MuJoCo Warp worlds, PPO vs RPO, 100M steps",
+    "isaacgym": ("figure 8: IsaacGym's Cartpole and BallBalance as batched MuJoCo worlds, PPO vs RPO, 100M steps",
                  ["ppo_batched", "rpo_batched"], ["Cartpole", "BallBalance"]),
 }
 

@@ -1,5 +1,6 @@
-"""rpo_continuous_batched.py: IsaacGym's Cartpole and BallBalance on batched MuJoCo Warp worlds, checked against the
-spec (../shared/specs/isaacgym-tasks.md) and against mujoco's own step; its training, PPO at alpha 0, resume."""
+"""rpo_continuous_batched.py: IsaacGym's Cartpole and BallBalance as batched MuJoCo worlds (warp's and C's), checked
+against the spec (../shared/specs/isaacgym-tasks.md) and against mujoco's own step; its training, PPO at alpha 0,
+resume."""
 
 import csv
 import math
