@@ -97,6 +97,11 @@ def make_envs(env_id, num_envs, seed, device, engine="auto"):
     return TASKS[env_id](num_envs, seed, device, engine)
 
 
+# mj_step resets a world whose state it finds bad, with one of these warnings; the C engine stops the run instead
+BAD_STATE = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQACC)
+BAD_STATE_NAMES = "BADQPOS, BADQVEL or BADQACC"
+
+
 class BatchedTask:
     """num_envs worlds of one MJCF model stepped together by mujoco_warp (`engine` "warp": state, observations and
     rewards are torch views of warp's arrays on the device) or by MuJoCo's C step (`engine` "mujoco", on the CPU).
@@ -112,6 +117,7 @@ class BatchedTask:
         self.num_envs, self.device, self.engine = num_envs, torch.device(device), engine
         self.mj_model = model = mujoco.MjModel.from_xml_string(self.xml)
         if engine == "mujoco":  # MuJoCo's C step world by world, on float32 tensors laid out as warp's arrays
+            assert self.device.type == "cpu", "MuJoCo's C step runs on the CPU"
             self.worlds = [mujoco.MjData(model) for _ in range(num_envs)]
             self.qpos = torch.tensor(model.qpos0, dtype=torch.float32).repeat(num_envs, 1)
             self.qvel, self.qacc = torch.zeros(num_envs, model.nv), torch.zeros(num_envs, model.nv)
@@ -150,6 +156,9 @@ class BatchedTask:
                 data.qpos[:], data.qvel[:], data.ctrl[:] = qpos[i], qvel[i], ctrl[i]
                 for _ in range(self.substeps):
                     mujoco.mj_step(self.mj_model, data)
+                if any(data.warning[w].number for w in BAD_STATE):  # mj_step reset the world it found diverged
+                    raise FloatingPointError(f"world {i} diverged (MuJoCo's warning: {BAD_STATE_NAMES}); its "
+                                             "state is not finite or too large for the solver")
                 qpos[i], qvel[i], qacc[i], xmat[i] = data.qpos, data.qvel, data.qacc, data.xmat.reshape(-1, 3, 3)
             return
         stream = self.warp.ScopedStream(self.stream) if self.stream is not None else contextlib.nullcontext()
@@ -675,8 +684,8 @@ def check_args(args):
     auto = "warp" if on_gpu else TASKS[args.env_id].cpu_engine
     if (args.engine if args.engine != "auto" else auto) == "warp" and importlib.util.find_spec("mujoco_warp") is None:
         sys.exit(f"error: {args.env_id} on --engine warp (auto's choice on a GPU, and for Cartpole on the CPU) needs "
-                 "mujoco-warp; fix: pip install \".[batched]\" (or pip install mujoco-warp), or on the CPU --engine "
-                 "mujoco")
+                 "mujoco-warp; fix: pip install \".[batched]\" (or pip install mujoco-warp), or --no-cuda --engine "
+                 "mujoco (MuJoCo's C step on the CPU)")
     if args.dist not in DISTRIBUTIONS:
         sys.exit(f"error: unknown --dist {args.dist!r}; choose one of {', '.join(DISTRIBUTIONS)}")
     if args.rpo_alpha < 0:

@@ -380,6 +380,8 @@ def test_ball_balance_sensors_read_the_legs_and_balls_wrench_while_the_tray_move
         for w in range(16):
             data.qpos[:], data.qvel[:], data.ctrl[:] = qpos[w], qvel[w], env.ctrl[w].double().numpy()
             mujoco.mj_forward(model, data)
+            tray = model.body("tray").id  # the pose the sensors rotate by: the last substep's start
+            assert np.abs(env.tray_xmat[w].double().numpy() - data.xmat[tray].reshape(3, 3)).max() < 1e-5
             expected, ncon = tray_wrench(model, data)
             ball_contacts += any(model.body_geomadr[model.body("tray").id] in (c.geom1, c.geom2)
                                  for c in data.contact[:ncon])
@@ -567,6 +569,14 @@ def test_without_mujoco_warp_the_c_step_trains_and_warp_is_one_line_naming_the_f
         result = run_script(SCRIPT, *TINY, *flags, "--total-timesteps", str(32 * 16), cwd=tmp_path,
                             env={"PYTHONPATH": str(hide)})
         assert result.returncode == 0, result.stderr
+
+
+def test_a_world_that_diverges_in_the_c_step_stops_the_run_rather_than_restarting_silently():
+    env = B.BallBalance(2, seed=18, device="cpu", engine="mujoco")
+    env.step(torch.zeros(2, 3))
+    env.qvel[1, 12:15] = float("nan")  # mj_step would reset this world to its rest and go on
+    with pytest.raises(FloatingPointError, match="world 1 diverged"):
+        env.step(torch.zeros(2, 3))
 
 
 def test_the_c_step_runs_the_worlds_as_mujoco_warp_does():
