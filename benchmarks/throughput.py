@@ -27,10 +27,12 @@ gives medians and the range of the training / raw ratio.
 `--num-envs` (256, 1024 and 4096 worlds): the batched task step alone (physics, resets, rewards,
 observations; random actions) in world-steps/s, and training at the script's defaults but the world
 count, steady state as above, on the CPU with each simulator (`--engine warp` and `mujoco`), and on the
-GPU too (warp) when there is one. With `--baseline-rev` that commit's batched script runs right after
-each of this one's warp rows, for the ratio in one run.
+GPU too (warp) when there is one. The task step is also given per CPU second of the measuring process,
+steadier than wall time on a shared machine; `--step-only` measures it alone. With `--baseline-rev` that
+commit's batched script runs right after each of this one's warp rows, so that the two compare within
+one run.
 
-    python benchmarks/throughput.py --batched --iterations 3 --baseline-rev 411d126"""
+    python benchmarks/throughput.py --batched --iterations 3 --baseline-rev 66b54fa"""
 
 import argparse
 import importlib.util
@@ -160,11 +162,12 @@ def batched_step_sps(module, env_id, num_envs, device, engine, world_steps=51200
         envs.step(action)
     sync = envs.warp.synchronize if hasattr(envs, "warp") else lambda: None
     sync()
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     for action in actions[5:]:
         envs.step(action)
     sync()
-    return steps * num_envs / (time.perf_counter() - start)
+    # per second of wall time, and per CPU second of this process (steadier on a shared machine)
+    return steps * num_envs / (time.perf_counter() - start), steps * num_envs / (time.process_time() - cpu)
 
 
 def batched_table(args):
@@ -179,9 +182,9 @@ def batched_table(args):
             versions[f" @ {args.baseline_rev}"] = Path(baseline_dir)
         modules = {version: load(folder / BATCHED) for version, folder in versions.items()}
         print(f"{BATCHED}, {args.iterations} iterations of 16 steps a run, {os.cpu_count()} cores")
-        print("| task | device | engine | worlds | script | task step (world-steps/s) | training steps/s (steady) | "
-              "charts/SPS (whole run) |")
-        print("|-|-|-|-|-|-|-|-|")
+        print("| task | device | engine | worlds | script | task step (world-steps/s) | task step (world-steps / CPU s) "
+              "| training steps/s (steady) | charts/SPS (whole run) |")
+        print("|-|-|-|-|-|-|-|-|-|")
         devices = ["cpu"] + ["cuda"] * torch.cuda.is_available()
         for env_id in ("Cartpole", "BallBalance"):
             for device in devices:
@@ -190,13 +193,16 @@ def batched_table(args):
                         for version, module in modules.items():
                             if version and engine != "warp":
                                 continue
-                            stepped = batched_step_sps(module, env_id, num_envs, device, engine)
+                            stepped, per_cpu = batched_step_sps(module, env_id, num_envs, device, engine)
                             flags = ["--num-envs", str(num_envs), "--cuda" if device == "cuda" else "--no-cuda",
                                      *["--engine", engine] * (not version), *args.extra]
-                            steady, logged, _ = training_sps(versions[version] / BATCHED, env_id,
-                                                             args.iterations * 16 * num_envs, flags)
+                            trained = "- | -"
+                            if not args.step_only:
+                                steady, logged, _ = training_sps(versions[version] / BATCHED, env_id,
+                                                                 args.iterations * 16 * num_envs, flags)
+                                trained = f"{steady:,.0f} | {logged:,.0f}"
                             print(f"| {env_id} | {device} | {engine} | {num_envs} | {BATCHED}{version} | "
-                                  f"{stepped:,.0f} | {steady:,.0f} | {logged:,.0f} |", flush=True)
+                                  f"{stepped:,.0f} | {per_cpu:,.0f} | {trained} |", flush=True)
 
 
 def checkout(rev, scripts, into):
@@ -220,6 +226,7 @@ def main():
     parser.add_argument("--batched", action="store_true", help="instead: rpo_continuous_batched.py's two tasks")
     parser.add_argument("--num-envs", nargs="+", type=int, default=[256, 1024, 4096], help="with --batched")
     parser.add_argument("--iterations", type=int, default=3, help="with --batched: training iterations a run")
+    parser.add_argument("--step-only", action="store_true", help="with --batched: the task step alone, no training")
     parser.add_argument("--extra", nargs=argparse.REMAINDER, default=[], help="flags passed to every script")
     args = parser.parse_args()
     if args.batched:

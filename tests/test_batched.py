@@ -701,7 +701,8 @@ def test_the_throughput_table_of_the_batched_script(tmp_path):
                             capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-2000:]
     header, _, *rows = [line.strip("| ").split(" | ") for line in result.stdout.splitlines() if line.startswith("|")]
-    assert header[:6] == ["task", "device", "engine", "worlds", "script", "task step (world-steps/s)"]
+    assert header[:7] == ["task", "device", "engine", "worlds", "script", "task step (world-steps/s)",
+                          "task step (world-steps / CPU s)"]
     assert [row[:4] for row in rows] == [[task, "cpu", engine, "32"] for task in ("Cartpole", "BallBalance")
                                          for engine in ("warp", "mujoco")]
     assert all(float(cell.replace(",", "")) > 0 for row in rows for cell in row[5:])
