@@ -182,8 +182,8 @@ def batched_table(args):
             versions[f" @ {args.baseline_rev}"] = Path(baseline_dir)
         modules = {version: load(folder / BATCHED) for version, folder in versions.items()}
         print(f"{BATCHED}, {args.iterations} iterations of 16 steps a run, {os.cpu_count()} cores")
-        print("| task | device | engine | worlds | script | task step (world-steps/s) | task step (world-steps / CPU s) "
-              "| training steps/s (steady) | charts/SPS (whole run) |")
+        print("| task | device | engine | worlds | script | task step (world-steps/s) | "
+              "task step (world-steps / CPU s) | training steps/s (steady) | charts/SPS (whole run) |")
         print("|-|-|-|-|-|-|-|-|-|")
         devices = ["cpu"] + ["cuda"] * torch.cuda.is_available()
         for env_id in ("Cartpole", "BallBalance"):
