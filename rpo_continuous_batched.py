@@ -70,7 +70,7 @@ class Args:
     seed: int = 1  # seed of the experiment
     torch_deterministic: bool = True  # if toggled, `torch.backends.cudnn.deterministic=True`
     cuda: bool = True  # if toggled, cuda is used when available for simulation and learning (CPU otherwise)
-    engine: str = "auto"  # the worlds' simulator: warp (mujoco_warp), mujoco (MuJoCo's C step) or auto (warp on a GPU)
+    engine: str = "auto"  # the simulator: warp (mujoco_warp), mujoco (its C step), auto (warp on a GPU, else the faster)
     track: bool = False  # if toggled, this experiment is tracked with Weights and Biases
     wandb_project_name: str = "rpo"  # the wandb project name
     wandb_entity: Optional[str] = None  # the entity (team) of the wandb project
@@ -301,7 +301,7 @@ class BallBalance(BatchedTask):
     dropped (the targets return to 0)."""
 
     xml, substeps, max_episode_length, obs_dim, action_dim, nconmax, njmax = ball_balance_xml(), 20, 500, 24, 3, 8, 64
-    cpu_engine = "mujoco"  # 20 substeps of a closed loop: MuJoCo's C step ran 3-5x warp's CPU kernels
+    cpu_engine = "mujoco"  # 20 substeps of a closed loop: MuJoCo's C step ran 2.3-6.9x warp's CPU kernels
     sensors = torch.tensor([[0.4 * math.cos(t), 0.4 * math.sin(t), 0.0] for t in (0, 2 * math.pi / 3, 4 * math.pi / 3)])
 
     def __init__(self, num_envs, seed, device, engine="warp"):
