@@ -70,7 +70,7 @@ class Args:
     seed: int = 1  # seed of the experiment
     torch_deterministic: bool = True  # if toggled, `torch.backends.cudnn.deterministic=True`
     cuda: bool = True  # if toggled, cuda is used when available for simulation and learning (CPU otherwise)
-    engine: str = "auto"  # the simulator: warp (mujoco_warp), mujoco (its C step), auto (warp on a GPU, else the faster)
+    engine: str = "auto"  # simulator: warp (mujoco_warp), mujoco (its C step), auto (warp on a GPU, else the faster)
     track: bool = False  # if toggled, this experiment is tracked with Weights and Biases
     wandb_project_name: str = "rpo"  # the wandb project name
     wandb_entity: Optional[str] = None  # the entity (team) of the wandb project
