@@ -89,17 +89,19 @@ class Args:
 
 
 def make_envs(env_id, num_envs, seed, device, engine="auto"):
-    """The task's batched worlds on `device`, their resets drawn from `seed`, stepped by `engine`: "auto" is
-    mujoco_warp on a GPU and, on the CPU, the faster simulator for the task (warp for Cartpole, MuJoCo's C step
-    for BallBalance)."""
-    if engine == "auto":
-        engine = "warp" if torch.device(device).type == "cuda" else TASKS[env_id].cpu_engine
-    return TASKS[env_id](num_envs, seed, device, engine)
+    """The task's batched worlds on `device`, their resets drawn from `seed`, stepped by `engine`."""
+    return TASKS[env_id](num_envs, seed, device, simulator(env_id, engine, torch.device(device).type == "cuda"))
+
+
+def simulator(env_id, engine, on_gpu):
+    """The engine that runs: "auto" is mujoco_warp on a GPU and, on the CPU, the faster simulator for the task
+    (warp for Cartpole, MuJoCo's C step for BallBalance)."""
+    return engine if engine != "auto" else "warp" if on_gpu else TASKS[env_id].cpu_engine
 
 
 # mj_step resets a world whose state it finds bad, with one of these warnings; the C engine stops the run instead
-BAD_STATE = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQACC)
-BAD_STATE_NAMES = "BADQPOS, BADQVEL or BADQACC"
+BAD_STATE = [int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+                              mujoco.mjtWarning.mjWARN_BADQACC)]
 
 
 class BatchedTask:
@@ -156,9 +158,10 @@ class BatchedTask:
                 data.qpos[:], data.qvel[:], data.ctrl[:] = qpos[i], qvel[i], ctrl[i]
                 for _ in range(self.substeps):
                     mujoco.mj_step(self.mj_model, data)
-                if any(data.warning[w].number for w in BAD_STATE):  # mj_step reset the world it found diverged
-                    raise FloatingPointError(f"world {i} diverged (MuJoCo's warning: {BAD_STATE_NAMES}); its "
-                                             "state is not finite or too large for the solver")
+                if data.warning.number[BAD_STATE].any():  # mj_step reset the world it found diverged
+                    warned = [mujoco.mjtWarning(w).name for w in BAD_STATE if data.warning[w].number]
+                    raise FloatingPointError(f"world {i} diverged (MuJoCo's {', '.join(warned)}): its state is not "
+                                             "finite or too large for the solver")
                 qpos[i], qvel[i], qacc[i], xmat[i] = data.qpos, data.qvel, data.qacc, data.xmat.reshape(-1, 3, 3)
             return
         stream = self.warp.ScopedStream(self.stream) if self.stream is not None else contextlib.nullcontext()
@@ -681,8 +684,7 @@ def check_args(args):
     on_gpu = args.cuda and torch.cuda.is_available()
     if args.engine == "mujoco" and on_gpu:
         sys.exit("error: --engine mujoco steps the worlds on the CPU; add --no-cuda, or use --engine warp on the GPU")
-    auto = "warp" if on_gpu else TASKS[args.env_id].cpu_engine
-    if (args.engine if args.engine != "auto" else auto) == "warp" and importlib.util.find_spec("mujoco_warp") is None:
+    if simulator(args.env_id, args.engine, on_gpu) == "warp" and importlib.util.find_spec("mujoco_warp") is None:
         sys.exit(f"error: {args.env_id} on --engine warp (auto's choice on a GPU, and for Cartpole on the CPU) needs "
                  "mujoco-warp; fix: pip install \".[batched]\" (or pip install mujoco-warp), or --no-cuda --engine "
                  "mujoco (MuJoCo's C step on the CPU)")
