@@ -369,6 +369,7 @@ def test_ball_balance_sensors_read_the_legs_and_balls_wrench_while_the_tray_move
 
         monkeypatch.setattr(mujoco, "mj_step", recording_step)
     model, data = env.mj_model, mujoco.MjData(env.mj_model)
+    tray = model.body("tray").id
     generator = torch.Generator().manual_seed(16)
     errors, tilts, spin, ball_contacts = [], [], [], 0
     for k in range(30):
@@ -380,16 +381,16 @@ def test_ball_balance_sensors_read_the_legs_and_balls_wrench_while_the_tray_move
         for w in range(16):
             data.qpos[:], data.qvel[:], data.ctrl[:] = qpos[w], qvel[w], env.ctrl[w].double().numpy()
             mujoco.mj_forward(model, data)
-            tray = model.body("tray").id  # the pose the sensors rotate by: the last substep's start
+            # the pose the sensors rotate by: the last substep's start
             assert np.abs(env.tray_xmat[w].double().numpy() - data.xmat[tray].reshape(3, 3)).max() < 1e-5
             expected, ncon = tray_wrench(model, data)
-            ball_contacts += any(model.body_geomadr[model.body("tray").id] in (c.geom1, c.geom2)
+            ball_contacts += any(model.body_geomadr[tray] in (c.geom1, c.geom2)
                                  for c in data.contact[:ncon])
             # against the world's largest reading: float32 and the solver's tolerance there (the net wrench is a
             # difference of the hips' forces, up to thousands of N against the servos), float64 here
             errors += [np.linalg.norm(got - want) / (1.0 + np.abs(expected).max())
                        for got, want in zip(readings[w].reshape(4, 3), expected.reshape(4, 3))]
-            tilts.append(math.degrees(math.acos(min(1.0, data.xmat[1, 8]))))
+            tilts.append(math.degrees(math.acos(min(1.0, data.xmat[tray, 8]))))
             spin.append(np.linalg.norm(data.qacc[3:6]))
     assert max(tilts) > 10 and max(spin) > 100 and ball_contacts > 10  # a moving, tilted tray, the ball on it
     assert max(errors) < 0.01, f"a sensor off by {100 * max(errors):.2f}% of its world's largest reading"  # 0.5%
