@@ -41,7 +41,7 @@ def test_plot_figures_table_and_aggregates(tmp_path):
         assert int(row["seeds"]) == 2
         assert float(row["final_return_mean"]) == pytest.approx(np.mean(expected), abs=1e-3)
         assert float(row["final_return_std"]) == pytest.approx(np.std(expected, ddof=1), abs=1e-3)
-    assert "mean of the last 10 training episodes" in (figures / "table.md").read_text()
+    assert "mean of the last 10 logged episodic returns" in (figures / "table.md").read_text()
     with open(figures / "runs.csv") as f:
         per_run = list(csv.DictReader(f))
     assert len(per_run) == 8 and {int(r["last_step"]) for r in per_run} == {2048}
