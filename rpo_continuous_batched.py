@@ -189,6 +189,9 @@ CARTPOLE_XML = """
 <mujoco model="cartpole">
   <!-- the 0.0166 s control step as 2 substeps; no contacts: the pole cannot reach the ground -->
   <option timestep="0.0083" gravity="0 0 -9.81"><flag contact="disable"/></option>
+  <!-- MjData's arena: MuJoCo's default reserves 14 MB a world (the C step's 4096 worlds, 56 GB of address space,
+       which a fork cannot commit); the task uses under 1 KB -->
+  <size memory="1M"/>
   <worldbody>
     <geom name="slider" type="box" size="0.015 4 0.015" pos="0 0 2" contype="0" conaffinity="0"/>
     <body name="cart" pos="0 0 2">
@@ -273,6 +276,8 @@ def ball_balance_xml():
   <compiler angle="degree" inertiafromgeom="true" autolimits="true"/>
   <!-- the 0.01 s control step as 20 substeps: the hips' limits (see ball_balance_xml's docstring) -->
   <option timestep="0.0005" integrator="discrete" iterations="10" gravity="0 0 -9.81"/>
+  <!-- MjData's arena: 1 MB a world, not the default 14 MB (see Cartpole's); the task uses under 30 KB -->
+  <size memory="1M"/>
   <default>
     <!-- hard limits as PhysX's: as stiff as a 0.5 ms step resolves -->
     <joint solreflimit="0.0005 1" solimplimit="0.9999 0.9999"/>

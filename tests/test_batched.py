@@ -595,6 +595,20 @@ def test_the_c_step_runs_the_worlds_as_mujoco_warp_does():
     assert dones > 100
 
 
+@pytest.mark.parametrize("task", ["Cartpole", "BallBalance"])
+def test_the_c_step_s_worlds_reserve_little_memory_and_use_less(task):
+    """MuJoCo's default arena is 14 MB a world: 2048 BallBalance worlds held 29 GB of address space, and a pytest
+    worker that had built them could no longer fork (ffmpeg's ENOMEM in CI). Now 1 MB a world, of which random
+    actions use at most 23 KB (BallBalance) and 312 bytes (Cartpole)."""
+    env = getattr(B, task)(16, seed=5, device="cpu", engine="mujoco")
+    assert env.mj_model.narena * 4096 <= 4 * 2**30  # the default 4096 worlds in 4 GiB at most
+    generator = torch.Generator().manual_seed(1)
+    for _ in range(300):
+        env.step(torch.rand(16, env.action_dim, generator=generator) * 2 - 1)
+    used = max(max(world.maxuse_arena, world.maxuse_stack) for world in env.worlds)
+    assert 0 < used < env.mj_model.narena / 20, (used, env.mj_model.narena)
+
+
 def test_sigterm_then_resume_continues_the_run(tmp_path):
     flags = [*TINY, "--total-timesteps", str(32 * 16 * 40), "--checkpoint-every", "3"]
     proc = subprocess.Popen([sys.executable, str(ROOT / SCRIPT), *flags], cwd=tmp_path, stdout=subprocess.PIPE,
