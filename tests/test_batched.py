@@ -726,13 +726,17 @@ def test_the_throughput_table_of_the_batched_script(tmp_path):
 @pytest.mark.slow
 def test_rpo_learns_cartpole_on_the_cpu(tmp_path):
     """Cartpole solved (the spec's references: CleanRL's PPO about 414, rl_games' 417) within 1M steps at 512 worlds,
-    the CPU setting of the README: measured 470 (the last 10 logged returns) and 464 (16 episodes of the mean
-    action) for seed 1, in under 2 minutes on 2 cores."""
+    the CPU setting of the README, in a few minutes on 2 cores. A logged return is the mean of the episodes that
+    ended at one step, so a step where one world failed early weighs as much as one where 500 timed out: the mean
+    of the last 10 of seed 1 was 470 on one machine and 288 on another (where CI runs; its median of the last 100,
+    468). So the training side is the median of the last 100 logged returns; and the policy's own, 16 episodes of
+    the mean action. Measured on that second machine, seeds 1, 2, 3: medians 467.7, 459.4, 465.1; evaluations
+    472.1, 468.8, 453.3."""
     result = run_script(SCRIPT, "--num-envs", "512", "--total-timesteps", "1000000", "--seed", "1", "--eval-episodes",
                         "16", cwd=tmp_path, timeout=1800)
     assert result.returncode == 0, result.stderr[-3000:]
     scalars = read_scalars(run_dirs(tmp_path / "runs")[0])
-    final = np.mean([v for _, v in scalars["charts/episodic_return"][-10:]])
+    logged = np.median([v for _, v in scalars["charts/episodic_return"][-100:]])
     evaluated = scalars["eval/episodic_return"][0][1]
-    print(f"Cartpole, RPO seed 1: last 10 logged returns {final:.1f}, evaluation {evaluated:.1f}")
-    assert final > 414 and evaluated > 414, (final, evaluated)
+    print(f"Cartpole, RPO seed 1: median of the last 100 logged returns {logged:.1f}, evaluation {evaluated:.1f}")
+    assert logged > 414 and evaluated > 414, (logged, evaluated)
