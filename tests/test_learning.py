@@ -1,8 +1,10 @@
 """The paper's cheapest claim, on Pendulum-v1 (its figure 7): at the Table 2 defaults RPO learns the task
-where PPO does not. On the default, compiled path, as users run it. Budget, seed and bound were chosen from
-measured runs (docs/tests.md): a run is deterministic on one machine and library set, and the compiled step
-rounds differently from the eager one (in float32's last bit), so the two paths take other trajectories;
-the bound holds on both, for seeds 1-3, by more than 200 return points."""
+where PPO does not. On the default, compiled path, as users run it, over five seeds, as the paper's figures
+average over seeds: a run repeats exactly on one machine and library set, not on another (its kernels
+round otherwise and the trajectories part), so one seed's run is one draw. RPO's seed 1 ended at -204
+on one machine and at -732 on another, where CI runs. So most of RPO's five seeds (three or more) must end
+above the bound and most of PPO's below it. Budget, seeds and bound were chosen from measured runs
+(docs/tests.md)."""
 
 import numpy as np
 import pytest
@@ -10,26 +12,27 @@ import pytest
 from conftest import read_scalars, run_dirs, run_script
 
 STEPS = 600_000  # 292 iterations of 2048 steps: 598,016
-SEED = 1
-# measured, the mean of the last 10 episodes (seeds 1, 2, 3), compiled and eager: RPO -204.2 -169.6 -145.0 and
-# -214.7 -156.1 -158.9; PPO -786.0 -743.2 -677.7 and -1250.3 -739.5 -1162.0. Between them, a margin of 235 for
-# RPO's worst and 228 for PPO's best.
-BOUND = -450
+SEEDS = (1, 2, 3, 4, 5)
+BOUND = -450  # the mean of the last 10 episodes, as the results tables report; measured values in docs/tests.md
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("script", ["rpo_continuous.py", "ppo_continuous.py"])
 def test_rpo_learns_pendulum_where_ppo_does_not(script, tmp_path):
-    result = run_script(script, "--env-id", "Pendulum-v1", "--total-timesteps", str(STEPS), "--seed", str(SEED),
-                        cwd=tmp_path, timeout=3600)
-    assert result.returncode == 0, result.stderr[-3000:]
-    assert "update step: compiled in " in result.stdout, result.stdout[:2000]  # the default path, not the fallback
-    (run_dir,) = run_dirs(tmp_path / "runs")
-    scalars = read_scalars(run_dir)
-    returns = [value for _, value in scalars["charts/episodic_return"]]
-    final = np.mean(returns[-10:])  # the mean of the last 10 training episodes, as the results tables report
-    print(f"{script}: mean of the last 10 episodes {final:.1f} at step {scalars['charts/episodic_return'][-1][0]}")
+    finals = {}
+    for seed in SEEDS:
+        cwd = tmp_path / f"seed{seed}"
+        cwd.mkdir()
+        result = run_script(script, "--env-id", "Pendulum-v1", "--total-timesteps", str(STEPS), "--seed", str(seed),
+                            cwd=cwd, timeout=3600)
+        assert result.returncode == 0, result.stderr[-3000:]
+        assert "update step: compiled in " in result.stdout, result.stdout[:2000]  # the default path, not the fallback
+        (run_dir,) = run_dirs(cwd / "runs")
+        returns = [value for _, value in read_scalars(run_dir)["charts/episodic_return"]]
+        finals[seed] = round(float(np.mean(returns[-10:])), 1)
+    print(f"{script}: the mean of the last 10 episodes, by seed: {finals}")
+    learned = sum(final > BOUND for final in finals.values())
     if script == "rpo_continuous.py":
-        assert final > BOUND, f"RPO did not learn Pendulum-v1: {final:.1f}"
+        assert learned >= 3, f"RPO did not learn Pendulum-v1 in most seeds: {finals}"
     else:
-        assert final < BOUND, f"PPO learned Pendulum-v1: {final:.1f} (the paper's figure 7 says it does not)"
+        assert learned <= 2, f"PPO learned Pendulum-v1 in most seeds: {finals} (the paper's figure 7 says it does not)"
