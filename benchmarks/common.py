@@ -1,7 +1,5 @@
 """What the benchmarks and the tests share: the repo's scripts, and reading runs back."""
 
-import ast
-import functools
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -12,19 +10,6 @@ SCRIPTS = [s for s in ALL_SCRIPTS if (ROOT / s).exists()]
 BATCHED = "rpo_continuous_batched.py"
 # the flags that make a script train a single run (the sweep trains one per coefficient)
 ONE_RUN = {"ppo_entropy_sweep.py": ["--ent-coefs", "0.01"]}
-
-
-@functools.cache  # a sweep asks once a job
-def script_constant(script, name):
-    """A literal of a script, read from its text (importing it would import torch): a top-level constant's value,
-    or the default of a field of its Args."""
-    tree = ast.parse((ROOT / script).read_text())
-    args = [n.body for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "Args"]
-    for node in tree.body + sum(args, []):
-        targets = node.targets if isinstance(node, ast.Assign) else [getattr(node, "target", None)]
-        if any(isinstance(t, ast.Name) and t.id == name for t in targets):
-            return ast.literal_eval(node.value)
-    raise KeyError(f"{script} has no constant or Args field {name}")
 
 
 def read_scalars(run_dir, wall_time=False):

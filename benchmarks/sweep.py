@@ -9,15 +9,19 @@ Each job is one process of a script with CLI flags, exactly as a user runs it by
 `--runs-dir OUT`, then the method's own flags, then whatever follows `--`. Every run lands in OUT
 (default `runs/`), in the layout the scripts write and TensorBoard reads: `tensorboard --logdir OUT`.
 
-Jobs keep a log and a marker in `OUT/_jobs/`: the marker records the job's command when it starts, and
-its exit status and wall time when it ends. A rerun of the same sweep skips the jobs whose marker says
-status 0 and reruns the rest; a job whose run folder holds a checkpoint continues from it (`--resume`
-with the job's flags, which the script checks against the checkpoint's) instead of starting over. A
-rerun whose command differs from a job's recorded one (another `--total-timesteps`, other flags after
-`--`) is refused before anything runs, unless only flags that `--resume` accepts differ. Failed jobs
-are listed at the end and make the exit status 1.
-Ctrl-C (or SIGTERM) stops the running jobs with SIGTERM (the scripts then write a checkpoint) and
-leaves the finished ones as they are; exit 130.
+A job is its resolved arguments, and one job has one writer. Jobs keep a log, a marker and a lock in
+`OUT/_jobs/`: the marker records the job's command, pid and host when it starts, and its exit status, wall
+time and how far its run got when it ends; the lock is held by the job's process for its life. A rerun of
+the same sweep skips the jobs whose run is done (finished, or at `--stop-after`), continues the others from
+their checkpoint (`--resume`), starts the rest, and waits for a job another process still writes (a killed
+driver's orphan, or another sweep). Before anything runs, each job's command is resolved with its script's
+own parser and checks, and compared with the arguments its run folders record (status.json): a job whose
+runs are of another experiment (another flag, an edited default in the script) is refused in one line;
+fields that `--resume` may change, `--stop-after` among them, may differ. `--stop-after STEPS` stops every
+run there, on the schedule of `--total-timesteps`; a rerun with a larger value continues them. Failed jobs
+are listed at the end and make the exit status 1. Ctrl-C, SIGTERM or SIGHUP (a closed terminal) stops the
+running jobs with SIGTERM (the scripts then write a checkpoint) and leaves the finished ones as they are;
+exit 130.
 
 Backends: `local` (default) runs `--workers` jobs at once; `ray` submits the same commands as Ray
 tasks of one CPU each to the cluster at `--ray-address` (or `RAY_ADDRESS`), or to a local Ray
@@ -26,18 +30,29 @@ every node (a shared filesystem): the jobs write their runs, logs and markers th
 """
 
 import argparse
+import contextlib
+import dataclasses
+import fcntl
+import functools
 import glob
+import importlib.util
+import io
 import json
 import os
+import re
 import signal
+import socket
 import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Optional
+
+import tyro
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from benchmarks.common import BATCHED, ROOT, SCRIPTS, script_constant  # noqa: E402
+from benchmarks.common import BATCHED, ROOT, SCRIPTS  # noqa: E402
 
 PAPER_SEEDS = 10  # the paper runs every experiment with 10 seeds
 PAPER_STEPS = 8_000_000  # Table 3 and the DeepMind Control figures: 8M timesteps
@@ -49,12 +64,14 @@ ALPHAS = (0.001, 0.01, 0.1, 0.5, 1, 3, 10, 100, 1000)  # figure 3's alphas
 @dataclass(frozen=True)
 class Method:
     """A script with flags. `label` names its runs: it is passed as --exp-name, except for the
-    entropy sweep script, which appends `_ent<coef>` to the exp_name it is given."""
+    entropy sweep script, which appends `_ent<coef>` to the exp_name it is given. `after`: flags after
+    the sweep's `--` ones (the one coefficient of a job of `--scripts ppo_entropy_sweep.py`)."""
 
     label: str
     script: str
     flags: tuple = ()
     exp_name: str = ""
+    after: tuple = ()
 
     def __post_init__(self):
         if not self.exp_name:
@@ -116,11 +133,13 @@ def pybullet_tasks():
 TABLE3_TASKS = dmc("acrobot-swingup", "fish-swim", "humanoid-stand", "humanoid-run", "pendulum-swingup",
                    "quadruped-walk", "quadruped-run", "quadruped-escape", "walker-stand", "walker-walk",
                    "walker-run")
+# the paper's Gym MuJoCo v4 tasks, but Pusher-v4 -> Pusher-v5: gymnasium 1.x runs Pusher-v4 only on mujoco<3
 MUJOCO_V4 = ["Ant-v4", "HalfCheetah-v4", "Hopper-v4", "Humanoid-v4", "HumanoidStandup-v4", "InvertedDoublePendulum-v4",
-             "InvertedPendulum-v4", "Pusher-v4", "Reacher-v4", "Swimmer-v4", "Walker2d-v4"]
+             "InvertedPendulum-v4", "Pusher-v5", "Reacher-v4", "Swimmer-v4", "Walker2d-v4"]
 GYM = ["Pendulum-v1", "BipedalWalker-v3"]
 
-# name: (what it reproduces, methods, tasks (a list, or a function that lists them))
+# name: (what it reproduces, methods, tasks (a list, or a function that lists them)); every task runs on the supported
+# stack (gymnasium 1.x, mujoco >= 3), which a test checks
 # The figures' extracted text names few tasks: where it names none, the tasks are the suite it shows.
 PRESETS = {
     "table3": ("Table 3: DeepMind Control, PPO vs RAD, DrAC and RPO", ["ppo", "rad", "drac", "rpo"], TABLE3_TASKS),
@@ -151,165 +170,280 @@ class Job:
     seed: int
     total_timesteps: int
     extra: tuple = ()
+    stop_after: Optional[int] = None
     name: str = field(init=False)
 
     def __post_init__(self):
         self.name = f"{self.env_id.replace('/', '-')}__{self.method.label}__{self.seed}"
 
-    def command(self, out, resume=None):
+    def command(self, out, resume=None, method_last=False):
         script = [sys.executable, str(ROOT / self.method.script)]
         experiment = ["--env-id", self.env_id, "--seed", str(self.seed), "--total-timesteps", str(self.total_timesteps)]
+        experiment += ["--stop-after", str(self.stop_after)] if self.stop_after else []
+        flags = [*self.method.flags, *self.extra, *self.method.after]
+        if method_last:  # the method's own flags win (check_overrides compares)
+            flags = [*self.extra, *self.method.flags, *self.method.after]
         if resume:  # the script refuses a checkpoint of another experiment; the run keeps its exp_name and folder
-            return [*script, "--resume", str(resume), *experiment, *self.method.flags, *self.extra]
-        return [*script, *experiment, "--exp-name", self.method.exp_name, "--runs-dir", str(out), *self.method.flags,
-                *self.extra]
+            return [*script, "--resume", str(resume), *experiment, *flags]
+        return [*script, *experiment, "--exp-name", self.method.exp_name, "--runs-dir", str(out), *flags]
 
-    def run_names(self):
-        """The exp_names of the runs the job trains: its own, or with the entropy sweep one per coefficient of its
-        --ent-coefs (the last one given, as the script reads them), `<exp_name>_ent<coef>`."""
-        if Path(self.method.script).name != "ppo_entropy_sweep.py":
-            return [self.method.exp_name]
-        flags = flags_of([*self.method.flags, *self.extra])
-        coefs = [float(c) for c in flags["--ent-coefs"]] if flags.get("--ent-coefs") else script_constant(
-            "ppo_entropy_sweep.py", "ent_coefs")
-        return [f"{self.method.exp_name}_ent{c:g}" for c in coefs]
+    def run_prefix(self):
+        """The start of the folder names of the job's run (its exp_name is the method's label): the unix time follows."""
+        return f"{self.env_id.replace('/', '-')}__{self.method.label}__{self.seed}__"
 
-    def run_prefix(self, run_name):
-        """The start of the folder names of this job's run `run_name`: the unix time follows."""
-        return f"{self.env_id.replace('/', '-')}__{run_name}__{self.seed}__"
+    def run_folders(self, out):
+        return run_folders(out, self.run_prefix())
 
-    def run_folders(self, out, run_name=None):
-        """The folders in out of this job's runs (or of its run `run_name`), oldest first (a job rerun from scratch
-        may have left more than one of a run)."""
-        folders = []
-        for name in [run_name] if run_name else self.run_names():
-            prefix = self.run_prefix(name)
-            folders += [p for p in Path(out).glob(glob.escape(prefix) + "*") if p.name[len(prefix):].isdigit()]
-        return sorted(folders, key=lambda p: int(p.name.rsplit("__", 1)[1]))
+    def spec(self, out):
+        """What a worker needs to run the job, in plain values (a Ray task needs nothing of this repository)."""
+        log, marker, lock = paths(out, self)
+        return {"name": self.name, "out": str(out), "prefix": self.run_prefix(), "fresh": self.command(out),
+                "resume": self.command(out, RESUME), "job": self.command(out), "stop_after": self.stop_after,
+                "log": str(log), "marker": str(marker), "lock": str(lock)}
 
 
-def build_jobs(methods, env_ids, seeds, total_timesteps, extra=()):
+RESUME = "{run folder}"  # in a job's spec, where its resume command names the run folder
+
+
+def build_jobs(methods, env_ids, seeds, total_timesteps, extra=(), stop_after=None):
     """The cross product, seeds outermost, so that the first jobs cover every method and task."""
-    return [Job(m, env, seed, total_timesteps, tuple(extra)) for seed in seeds for env in env_ids for m in methods]
+    return [Job(m, env, seed, total_timesteps, tuple(extra), stop_after) for seed in seeds for env in env_ids
+            for m in methods]
 
 
 def paths(out, job):
     jobs_dir = Path(out) / "_jobs"
-    return jobs_dir / f"{job.name}.log", jobs_dir / f"{job.name}.json"
+    return jobs_dir / f"{job.name}.log", jobs_dir / f"{job.name}.json", jobs_dir / f"{job.name}.lock"
 
 
-def marker_of(out, job):
-    marker = paths(out, job)[1]
-    if not marker.exists():
-        return None
+# ---- the scripts' own parser: a job is its resolved arguments -------------------------------------------------------
+@functools.cache
+def script_module(script):
+    """A script as a module (its training sits under __main__, so importing it runs nothing)."""
+    path = ROOT / script
+    spec = importlib.util.spec_from_file_location(f"sweep_{path.stem}", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses and tyro look their module up
+    spec.loader.exec_module(module)
+    return module
+
+
+def plain(value):
+    """Values as status.json holds them (tuples as lists; what JSON lacks as text)."""
+    return json.loads(json.dumps(value, default=str))
+
+
+@functools.cache
+def resolve(script, tokens):
+    """The Args the script runs with for `tokens`, as status.json records them: tyro and check_args (the entropy
+    sweep: its run's, with its ent_coef and exp_name), or a one-line exit naming the job's problem."""
+    module, said = script_module(script), io.StringIO()
     try:
-        return json.loads(marker.read_text())
-    except ValueError as e:
-        sys.exit(f"error: cannot read the marker {marker} ({e}); remove it (the job then resumes its checkpoint)")
+        with contextlib.redirect_stdout(said), contextlib.redirect_stderr(said):
+            args = module.check_args(tyro.cli(module.Args, args=list(tokens)))
+            if hasattr(module, "sweep_runs"):  # entropy sweep: one run per coefficient
+                module.check_ent_coefs(args)
+                runs = module.sweep_runs(args)
+                args = runs[0] if len(runs) == 1 else dataclasses.replace(args, ent_coef=None)
+    except SystemExit as e:
+        text = e.code if isinstance(e.code, str) else re.sub(r"[─│╭╮╰╯]+| -{3,}|For full helptext.*", " ", said.getvalue(), flags=re.S)
+        sys.exit(f"error: {script} refuses the flags {' '.join(tokens)}: {' '.join(text.split()).removeprefix('error: ')}")
+    return plain(vars(args))
+
+
+def ent_coefs(method, extra):
+    """The coefficients an entropy-sweep method trains with these flags."""
+    return resolve(method.script, (*method.flags, *extra, *method.after))["ent_coefs"]
+
+
+def one_run_each(methods, extra):
+    """Every method with one run a job: `--scripts ppo_entropy_sweep.py` (one process, a run per coefficient of its
+    --ent-coefs) becomes a job per coefficient, labelled as the script names its runs, `<stem>_ent<c>`."""
+    split = []
+    for m in methods:
+        entropy = Path(m.script).name == "ppo_entropy_sweep.py" and "--ent-coefs" not in m.flags
+        coefs = ent_coefs(m, extra) if entropy else []
+        if len(coefs) < 2:
+            split.append(m)
+            continue
+        split += [Method(f"{m.label}_ent{c:g}", m.script, m.flags, m.exp_name, ("--ent-coefs", f"{c:g}"))
+                  for c in coefs]
+    return split
+
+
+SWEEP_SETS = {"env_id": "--env-ids", "seed": "--seeds", "total_timesteps": "--total-timesteps",
+              "exp_name": "the method's label", "runs_dir": "--out", "stop_after": "--stop-after",
+              "resume": "a rerun (it resumes by itself)"}
+
+
+def check_overrides(job, out):
+    """A one-line exit if the flags after `--` change what the sweep sets itself (the job would train a run its
+    name, its reruns and plot.py never find) or what the job's method sets (the run would be mislabelled)."""
+    args = resolve(job.method.script, tuple(job.command(out)[2:]))
+    own = resolve(job.method.script, tuple(job.command(out, method_last=True)[2:]))
+    for name in [t[2:].replace("-", "_") for t in job.method.flags if t.startswith("--")]:
+        if args[name] != own[name]:
+            sys.exit(f"error: the flags after -- change --{name.replace('_', '-')}, which method {job.method.label} "
+                     "sets; drop it from after --, or name another method")
+    meant = {"env_id": job.env_id, "seed": job.seed, "total_timesteps": job.total_timesteps,
+             "exp_name": job.method.label, "runs_dir": str(out), "stop_after": job.stop_after, "resume": None}
+    for name, value in meant.items():
+        if args[name] != value:
+            sys.exit(f"error: the flags after -- set --{name.replace('_', '-')}, which the sweep sets itself "
+                     f"({SWEEP_SETS[name]}); drop it from after --")
+    return args
+
+
+def recorded_args(job, folder):
+    """The resolved Args a run folder records: status.json's, or the checkpoint's (runs from before status.json);
+    None without either."""
+    status = read_status(folder)
+    if status is not None:
+        return status["args"]
+    if (folder / "checkpoint.pt").exists():
+        return plain(script_module(job.method.script).load_file(folder / "checkpoint.pt")["args"])
+    return None
+
+
+def progress_of(job, folder):
+    """How far a run has got: its status.json, or for a run of older scripts its checkpoint's fields."""
+    status = read_status(folder)
+    if status is None and (folder / "checkpoint.pt").exists():
+        checkpoint = script_module(job.method.script).load_file(folder / "checkpoint.pt")
+        args = plain(checkpoint["args"])
+        finished = checkpoint.get("finished", checkpoint["iteration"] >= args["num_iterations"])
+        status = {"state": "finished" if finished else "running", "global_step": checkpoint["global_step"],
+                  "iteration": checkpoint["iteration"], "num_iterations": args["num_iterations"], "args": args}
+    return status
+
+
+def changed_args(job, out, resolved):
+    """{field: (recorded, now)} where a run folder of the job records other arguments than the sweep's command of it
+    resolves to, the fields that --resume may change aside (--stop-after among them: a larger one extends the run)."""
+    ignored = script_module(job.method.script).RESUMABLE_CHANGES | {"stop_after"}
+    for folder in job.run_folders(out):
+        recorded = recorded_args(job, folder)
+        if recorded is not None:
+            diff = {k: (recorded.get(k, "(absent)"), resolved.get(k, "(absent)")) for k in {*recorded, *resolved}
+                    if k not in ignored and recorded.get(k, "(absent)") != resolved.get(k, "(absent)")}
+            if diff:
+                return dict(sorted(diff.items()))
+    return {}
+
+
+def refuse_changed(out, jobs, resolved):
+    """A one-line exit if a job's runs record other arguments than this sweep's (an edited default in the script
+    file, another flag): skipping or resuming them would report them as this sweep's."""
+    changed = [(job, diff) for job in jobs if (diff := changed_args(job, out, resolved[job.name]))]
+    if not changed:
+        return
+    job, diff = changed[0]
+    said = "; ".join(f"--{k.replace('_', '-')} {then} then, {now} now" for k, (then, now) in diff.items())
+    more = f" (and {len(changed) - 1} more jobs)" if len(changed) > 1 else ""
+    sys.exit(f"error: job {job.name}{more} in {out} ran other arguments ({said}); to run this one, pick another "
+             f"--out, or remove {paths(out, job)[1]} and the job's run folders {out / job.run_prefix()}*, or rerun "
+             "with the arguments it had")
+
+
+# ---- what a worker runs: plain Python, nothing of this repository (a Ray task pickles it by value) ----------------
+def run_folders(out, prefix):
+    """The folders in out whose name is prefix and a unix time, oldest first (a job rerun from scratch may have left
+    more than one)."""
+    folders = [p for p in Path(out).glob(glob.escape(prefix) + "*") if p.name[len(prefix):].isdigit()]
+    return sorted(folders, key=lambda p: int(p.name.rsplit("__", 1)[1]))
+
+
+def resume_point(out, prefix):
+    """The newest of the run's folders that holds a checkpoint, or None."""
+    with_checkpoint = [f for f in run_folders(out, prefix) if (f / "checkpoint.pt").exists()]
+    return with_checkpoint[-1] if with_checkpoint else None
+
+
+def read_status(folder):
+    """A run folder's status.json (state, global_step, iteration, num_iterations, total_timesteps, stop_after,
+    args), or None."""
+    try:
+        return json.loads((Path(folder) / "status.json").read_text())
+    except (OSError, ValueError):  # none yet (written with the first checkpoint), or a run of older scripts
+        return None
+
+
+def reached(status, stop_after):
+    """Whether a run's status says it is done for this target: finished, or at the iteration --stop-after ends at
+    (as the script reckons it: the first whose global step reaches it, if that is before the schedule's end)."""
+    if status is None or status["state"] == "finished":
+        return status is not None
+    if stop_after is None:
+        return False
+    last = min(status["num_iterations"], -(-stop_after // status["args"]["batch_size"]))
+    return last < status["num_iterations"] and status["iteration"] >= last
 
 
 def write_marker(path, marker):
     """The marker, written whole or not at all (a crash while writing leaves the previous one)."""
-    tmp = path.with_name(path.name + ".tmp")
+    tmp = Path(f"{path}.tmp")
     tmp.write_text(json.dumps(marker, indent=1))
     os.replace(tmp, path)
 
 
-def finished(out, job):
-    return (marker_of(out, job) or {}).get("status") == 0
+def run_job(spec, stop=None):
+    """Run one job to its end (or until `stop()` is true: then SIGTERM it), writing its log and its marker (the
+    command, pid and host when it starts; its exit status, wall time and how far its run has got when it ends).
+    Returns (status, wall time, None), or (None, 0, holder) when another process writes the job. Both backends.
 
-
-def resume_point(out, job):
-    """The newest folder of the job's first run that holds a checkpoint, or None. The entropy sweep resumed there
-    goes on to the coefficients after it, continuing those of its runs that it finds."""
-    with_checkpoint = [f for f in job.run_folders(out, job.run_names()[0]) if (f / "checkpoint.pt").exists()]
-    return with_checkpoint[-1] if with_checkpoint else None
-
-
-def flags_of(tokens):
-    """{flag: (its values)} of a command's tokens, as tyro reads them: `--a-b`, `--a_b`, `--a-b=value` are one flag,
-    the last occurrence wins; numbers are compared as numbers (1e-2 is 0.01)."""
-    flags, current = {}, None
-    for token in tokens:
-        if token.startswith("--"):
-            current, _, value = token.partition("=")
-            current = current.replace("_", "-")
-            flags[current] = (value,) if value else ()
-        elif current is not None:
-            flags[current] += (token,)
-    return {flag: tuple(number_or_text(v) for v in values) for flag, values in flags.items()}
-
-
-def number_or_text(value):
+    One job has one writer: the job's lock file is flock'ed here and its descriptor passed to the script's process,
+    so the lock lives as long as either does. A driver (or Ray worker) SIGKILLed leaves its job running in its own
+    session: that orphan still holds the lock, and a rerun waits for it instead of resuming the checkpoint the
+    orphan is writing. (Killing the job with its driver, PR_SET_PDEATHSIG, would fire when the driver's thread that
+    started it ends, and a lost node cannot kill anything; the marker cannot be the lock: it is replaced whole.)"""
+    lock = os.open(spec["lock"], os.O_RDWR | os.O_CREAT, 0o644)
     try:
-        number = float(value)
-    except ValueError:
-        return value
-    return str(int(number)) if number.is_integer() else repr(number)
-
-
-def changed_flags(out, job):
-    """{flag: (recorded values, values now)} where this sweep's command of the job differs from the one its marker
-    recorded, but for the flags that --resume accepts (they do not change the experiment)."""
-    marker = marker_of(out, job) or {}
-    recorded = marker.get("job") or marker.get("command")  # markers of before "job" recorded the command run
-    if not recorded or "--resume" in recorded:
-        return {}
-    resumable = script_constant(job.method.script, "RESUMABLE_CHANGES")
-    before, now = flags_of(recorded[2:]), flags_of(job.command(out)[2:])
-    names = {flag: flag[2:].replace("-", "_") for flag in {*before, *now}}  # --no-compile: compile
-    return {flag: (before.get(flag), now.get(flag)) for flag, name in sorted(names.items())
-            if before.get(flag) != now.get(flag) and not {name, name.removeprefix("no_")} & resumable}
-
-
-def refuse_changed(out, jobs):
-    """A one-line exit if a job's command differs from the one its marker recorded (its runs are of another
-    experiment: skipping or resuming them would report them as this sweep's)."""
-    changed = [(job, diff) for job in jobs if (diff := changed_flags(out, job))]
-    if not changed:
-        return
-    job, diff = changed[0]
-
-    def shown(values):
-        return "(absent)" if values is None else " ".join(values) or "(given)"
-
-    said = "; ".join(f"{flag} {shown(before)} then, {shown(now)} now" for flag, (before, now) in diff.items())
-    more = f" (and {len(changed) - 1} more jobs)" if len(changed) > 1 else ""
-    folders = " ".join(str(out / f"{job.run_prefix(name)}*") for name in job.run_names())
-    sys.exit(f"error: job {job.name}{more} in {out} ran another command ({said}); to run this one, pick another --out, "
-             f"or remove {paths(out, job)[1]} and the job's run folders {folders}, or rerun with the flags it had")
-
-
-def run_job(cmd, log_path, marker_path, stop=None, job_command=None):
-    """Run one job's command to its end (or until `stop()` is true: then SIGTERM it), writing its log and its
-    marker: at the start with `job_command` (the job's own command, which a rerun compares), at the end with the
-    status too. Returns (status, wall time). Shared by both backends."""
-    log_path.parent.mkdir(parents=True, exist_ok=True)
-    start = time.time()
-    recorded = {"job": job_command or cmd, "command": cmd, "log": str(log_path)}
-    write_marker(marker_path, {"status": None, **recorded, "started": time.strftime("%Y-%m-%d %H:%M:%S")})
-    with open(log_path, "a") as log:
-        log.write(f"$ {' '.join(cmd)}\n")
-        log.flush()
-        env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}  # one thread per job
-        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=log_path.parent.parent, env=env, start_new_session=True)
-        try:
-            while proc.poll() is None:
-                if stop is not None and stop():
-                    proc.terminate()
-                    proc.wait()
-                    break
-                time.sleep(0.2)
-        except BaseException:  # the driver was interrupted (or a Ray task cancelled): stop the job cleanly
-            proc.terminate()
-            proc.wait()
-            raise
-        finally:
-            wall = time.time() - start
-            marker = {"status": proc.returncode, "wall_time": round(wall, 1), **recorded,
-                      "ended": time.strftime("%Y-%m-%d %H:%M:%S")}
-            write_marker(marker_path, marker)
-    return proc.returncode, wall
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = os.pread(lock, 4096, 0).decode(errors="replace").strip() or "(unknown)"
+        os.close(lock)
+        return None, 0.0, holder
+    try:
+        start = time.time()
+        resumed = resume_point(spec["out"], spec["prefix"])  # now, under the lock: an orphan may have made one
+        cmd = [str(resumed) if t == RESUME else t for t in spec["resume"]] if resumed else spec["fresh"]
+        log_path, marker_path = Path(spec["log"]), Path(spec["marker"])
+        log_path.parent.mkdir(parents=True, exist_ok=True)
+        with open(log_path, "a") as log:
+            log.write(f"$ {' '.join(cmd)}\n")
+            log.flush()
+            env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}  # one thread per job
+            proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=spec["out"], env=env,
+                                    start_new_session=True, pass_fds=(lock,))
+            who = {"pid": proc.pid, "host": socket.gethostname(), "runner_pid": os.getpid()}
+            os.ftruncate(lock, 0)
+            os.pwrite(lock, f"pid {proc.pid} on host {who['host']}".encode(), 0)
+            recorded = {"job": spec["job"], "command": cmd, "log": str(log_path), **who}
+            write_marker(marker_path, {"status": None, **recorded, "started": time.strftime("%Y-%m-%d %H:%M:%S")})
+            try:
+                while proc.poll() is None:
+                    if stop is not None and stop():
+                        proc.terminate()
+                        proc.wait()
+                        break
+                    time.sleep(0.2)
+            except BaseException:  # the driver was interrupted (or a Ray task cancelled): stop the job cleanly
+                proc.terminate()
+                proc.wait()
+                raise
+            finally:
+                wall = time.time() - start
+                folder = resume_point(spec["out"], spec["prefix"])
+                status = (read_status(folder) if folder else None) or {}
+                run = {k: status.get(k) for k in ("state", "global_step", "total_timesteps")}
+                write_marker(marker_path, {"status": proc.returncode, "wall_time": round(wall, 1), **recorded,
+                                           "run": str(folder) if folder else None, **run,
+                                           "stop_after": spec["stop_after"], "done": reached(status or None,
+                                                                                             spec["stop_after"]),
+                                           "ended": time.strftime("%Y-%m-%d %H:%M:%S")})
+        return proc.returncode, wall, None
+    finally:
+        os.close(lock)
 
 
 class Progress:
@@ -352,30 +486,48 @@ class Progress:
             self.bar.close()
 
 
+def waiting(job, holder, said):
+    if job.name not in said:  # once a job
+        said.add(job.name)
+        print(f"[sweep] waiting for {job.name}: its run is written by {holder} (a killed sweep's job, or another "
+              "sweep's)", flush=True)
+
+
 def run_local(todo, out, workers, progress, stopping):
-    """Up to `workers` jobs at once, each a thread waiting on its process."""
+    """Up to `workers` jobs at once, each a thread waiting on its process; a job another process writes is retried
+    every few seconds until its lock is free."""
     from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 
-    results = {}
+    results, said = {}, set()
     with ThreadPoolExecutor(workers) as pool:
-        pending, queue = {}, list(todo)
+        pending, queue = {}, [(0.0, job) for job in todo]
         while queue or pending:
-            while queue and len(pending) < workers and not stopping():
-                job, cmd = queue.pop(0)
-                pending[pool.submit(run_job, cmd, *paths(out, job), stopping, job.command(out))] = job
+            ready = [entry for entry in queue if entry[0] <= time.time()]
+            while ready and len(pending) < workers and not stopping():
+                entry = ready.pop(0)
+                queue.remove(entry)
+                pending[pool.submit(run_job, entry[1].spec(out), stopping)] = entry[1]
             progress.update(running=len(pending))
-            if not pending:
+            if stopping() and not pending:
                 break
+            if not pending:
+                time.sleep(0.5)
+                continue
             done, _ = wait(pending, timeout=1.0, return_when=FIRST_COMPLETED)
             for future in done:
                 job = pending.pop(future)
-                results[job.name] = future.result()[0]
-                progress.update(running=len(pending), ended=job.name, status=results[job.name])
+                status, _, holder = future.result()
+                if status is None:
+                    waiting(job, holder, said)
+                    queue.append((time.time() + 2, job))
+                    continue
+                results[job.name] = status
+                progress.update(running=len(pending), ended=job.name, status=status)
     return results
 
 
 def run_ray(todo, out, address, workers, progress, stopping):
-    """The same commands as Ray tasks of one CPU each."""
+    """The same jobs as Ray tasks of one CPU each."""
     try:
         import ray
     except ImportError as e:
@@ -389,20 +541,31 @@ def run_ray(todo, out, address, workers, progress, stopping):
     else:  # a local instance, sized like the local backend
         ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, runtime_env=runtime_env)
     task = ray.remote(num_cpus=1, max_retries=0)(run_job)
-    refs = {task.remote(cmd, *paths(out, job), None, job.command(out)): job for job, cmd in todo}
-    results = {}
+    refs = {task.remote(job.spec(out)): job for job in todo}
+    results, retry, said = {}, [], set()
     try:
         progress.update(running=min(len(refs), workers))
-        while refs and not stopping():
+        while (refs or retry) and not stopping():
+            for entry in [e for e in retry if e[0] <= time.time()]:  # a job another process writes: try again
+                retry.remove(entry)
+                refs[task.remote(entry[1].spec(out))] = entry[1]
+            if not refs:
+                time.sleep(0.5)
+                continue
             done, _ = ray.wait(list(refs), num_returns=1, timeout=1.0)
             for ref in done:
                 job = refs.pop(ref)
                 try:
-                    results[job.name] = ray.get(ref)[0]
-                except Exception as e:  # the task itself failed (a node lost, say): count it as a failure
+                    status, _, holder = ray.get(ref)
+                except Exception as e:  # the task itself failed (its worker killed, a node lost): a failure
                     print(f"[sweep] {job.name}: ray task failed: {type(e).__name__}: {e}", file=sys.stderr)
-                    results[job.name] = -1
-                progress.update(running=min(len(refs), workers), ended=job.name, status=results[job.name])
+                    status, holder = -1, None
+                if status is None:
+                    waiting(job, holder, said)
+                    retry.append((time.time() + 2, job))
+                    continue
+                results[job.name] = status
+                progress.update(running=min(len(refs), workers), ended=job.name, status=status)
     finally:
         for ref in refs:  # a cancelled task SIGTERMs its process (run_job's except clause)
             ray.cancel(ref)
@@ -426,6 +589,8 @@ def parse_args(argv):
     parser.add_argument("--preset", choices=sorted(PRESETS), help="a paper experiment: its methods and tasks")
     parser.add_argument("--seeds", type=int, default=PAPER_SEEDS, help="seeds 1..N (default: the paper's 10)")
     parser.add_argument("--total-timesteps", type=int, help="steps per run (default 8M; --preset isaacgym: 100M)")
+    parser.add_argument("--stop-after", type=int, help="stop every run after this step, on the schedule of "
+                        "--total-timesteps; a rerun with a larger value goes on")
     parser.add_argument("--out", default="runs", help="the folder every run, log and marker goes to")
     parser.add_argument("--backend", choices=["local", "ray"], default="local")
     parser.add_argument("--workers", type=int, default=os.cpu_count(), help="jobs at once (default: the cores)")
@@ -454,21 +619,26 @@ def select(args):
             sys.exit(f"error: none of --env-ids is a task of --preset {args.preset}: {' '.join(tasks)}")
     if not methods or not env_ids:
         sys.exit("error: name what to run: --scripts (or --methods) and --env-ids, or a --preset")
+    for given, what in (([m.label for m in methods], "method"), (env_ids, "task")):
+        twice = sorted({x for x in given if given.count(x) > 1})
+        if twice:  # two jobs of one name would share their runs, marker and lock
+            sys.exit(f"error: {what} {twice[0]} is given twice; one job a name: drop the repeat")
     present = SCRIPTS + [s for s in [BATCHED] if (ROOT / s).exists()]
     missing = sorted({m.script for m in methods if m.script not in present})
     if missing:
         what = f"--preset {args.preset}" if args.preset else "this sweep"
         sys.exit(f"error: {what} needs {', '.join(missing)}, which is not in {ROOT}")
-    if args.seeds < 1 or args.workers < 1 or args.total_timesteps < 1:
-        sys.exit("error: --seeds, --workers and --total-timesteps must be >= 1")
-    return methods, env_ids
+    if args.seeds < 1 or args.workers < 1 or args.total_timesteps < 1 or (args.stop_after or 1) < 1:
+        sys.exit("error: --seeds, --workers, --total-timesteps and --stop-after must be >= 1")
+    return one_run_each(methods, args.extra), env_ids
 
 
 def main(argv=None):
     args = parse_args(sys.argv[1:] if argv is None else argv)
     methods, env_ids = select(args)
     out = Path(args.out).resolve()
-    jobs = build_jobs(methods, env_ids, range(1, args.seeds + 1), args.total_timesteps, args.extra)
+    jobs = build_jobs(methods, env_ids, range(1, args.seeds + 1), args.total_timesteps, args.extra, args.stop_after)
+    resolved = {job.name: check_overrides(job, out) for job in jobs}  # bad flags: one line, before anything runs
     if args.dry_run:
         for job in jobs:
             print(" ".join(job.command(out)))
@@ -478,16 +648,19 @@ def main(argv=None):
     except OSError as e:
         sys.exit(f"error: cannot write --out {out} ({e}); pick a writable folder")
 
-    refuse_changed(out, jobs)
-    todo = [(job, job.command(out, resume_point(out, job))) for job in jobs if not finished(out, job)]
-    print(f"[sweep] {len(jobs)} jobs, {len(jobs) - len(todo)} already finished, {len(todo)} to run "
-          f"({sum('--resume' in cmd for _, cmd in todo)} resumed) on {args.backend}; runs in {out}", flush=True)
-    stop = []  # set by SIGINT / SIGTERM: no new job starts, running ones get SIGTERM
+    refuse_changed(out, jobs, resolved)
+    points = {job.name: resume_point(out, job.run_prefix()) for job in jobs}
+    todo = [job for job in jobs if not (points[job.name] and reached(progress_of(job, points[job.name]),
+                                                                      args.stop_after))]
+    target = f"finished, or at --stop-after {args.stop_after}" if args.stop_after else "finished"
+    print(f"[sweep] {len(jobs)} jobs, {len(jobs) - len(todo)} already done ({target}), {len(todo)} to run "
+          f"({sum(bool(points[job.name]) for job in todo)} resumed) on {args.backend}; runs in {out}", flush=True)
+    stop = []  # set by SIGINT / SIGTERM / SIGHUP: no new job starts, running ones get SIGTERM
 
     def on_signal(signum, frame):
         stop.append(signum)
 
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     progress = Progress(len(jobs), len(jobs) - len(todo))
     start = time.time()
     try:
@@ -499,7 +672,7 @@ def main(argv=None):
         progress.close()
         for s, handler in previous.items():
             signal.signal(s, handler)
-    failed = [job for job, _ in todo if job.name in results and results[job.name] != 0]
+    failed = [job for job in todo if job.name in results and results[job.name] != 0]
     print(f"[sweep] {len(results)} ran in {time.time() - start:.0f} s; {len(failed)} failed", flush=True)
     for job in failed:
         what = "ended" if stop else "FAILED"  # after Ctrl-C, a non-zero status may be the stop itself
