@@ -14,6 +14,7 @@ Laplace and Gumbel it depends only on the learned scale, never on the (perturbed
 
 import contextlib
 import dataclasses
+import json
 import glob
 import os
 import random
@@ -74,6 +75,7 @@ class Args:
     runs_dir: str = "runs"  # the folder of the run folders `<env>__<exp_name>__<seed>__<unix time>`
     checkpoint_every: int = 10  # write `checkpoint.pt` every this many iterations (0: only at start, end and signal)
     resume: Optional[str] = None  # continue the run of this checkpoint or run folder (experiment flags may not change)
+    stop_after: Optional[int] = None  # stop after the iteration that reaches this step, on --total-timesteps' schedule
     save_model: bool = False  # save the agent, its observation normalization and args in the run folder's `model.pt`
     eval_episodes: Optional[int] = None  # episodes of the mean action evaluated at the end (10 with --save-model)
     eval_model: Optional[str] = None  # evaluate this saved `model.pt` for --eval-episodes (default 10) and exit
@@ -305,7 +307,7 @@ def train(args):
     """One training run of `args` (checked by `check_args`), or the rest of the run of `args.resume`;
     returns its run folder's name."""
     run = Run(args)  # the run's folder; on a resume, the checkpoint's
-    if run.finished:
+    if run.done:  # finished, or at its --stop-after already
         return run.name
 
     # TRY NOT TO MODIFY: seeding
@@ -358,7 +360,7 @@ def train(args):
     global_step = start_step = run.global_step
     start_time, recent_returns = time.time(), deque(maxlen=10)
     try:
-        for iteration in range(run.start_iteration, args.num_iterations + 1):
+        for iteration in range(run.start_iteration, run.last_iteration + 1):  # --stop-after may end it early
             iteration_start_step = global_step
             # Annealing the rate if instructed to do so.
             frac = 1.0 - (iteration - 1.0) / args.num_iterations
@@ -446,14 +448,14 @@ def train(args):
 
             state = snapshot(envs, generators)
             periodic = args.checkpoint_every and iteration % args.checkpoint_every == 0
-            if stop or periodic or iteration == args.num_iterations:
+            if stop or periodic or iteration == run.last_iteration:
                 run.save(iteration, global_step, state, lr_now)
             run.report_progress(iteration, global_step, sps, recent_returns)
             if stop:
                 break
 
         if not stop:  # the run's end; a signal here leaves it unfinished, and --resume does the end again
-            run.finish(global_step, state, lr_now)
+            run.finish(global_step, state, lr_now, recent_returns)
     finally:  # what was logged stays on disk, whatever ended the run
         envs.close()
         run.close()
@@ -467,9 +469,11 @@ def train(args):
 # the run folder with its checkpoints, signals and logs, evaluation, the Minitaur adapter), and last the entry point.
 # ======================================================================================================================
 EXIT_INTERRUPTED = 75  # the exit status of a run stopped by SIGTERM/SIGINT after its checkpoint (EX_TEMPFAIL)
+RECENT_RETURNS = "the mean return of the last {} episodes"  # the statistic of the closing line
 # the flags --resume lets change: they do not change the experiment
 RESUMABLE_CHANGES = {"cuda", "engine", "track", "wandb_project_name", "wandb_entity", "capture_video", "compile",
-                     "runs_dir", "checkpoint_every", "resume", "save_model", "eval_episodes", "eval_model"}
+                     "runs_dir", "checkpoint_every", "resume", "stop_after", "save_model", "eval_episodes",
+                     "eval_model"}
 # what torch.load(weights_only=True) may build beyond tensors and plain values: numpy's arrays, scalars and dtypes
 # (checkpoints and models hold nothing else; a file that asks for more is refused, its code never run)
 NUMPY_GLOBALS = [np.ndarray, np.dtype, np.ndarray.__reduce__(np.zeros(1))[0], np.float64(0).__reduce__()[0],
@@ -494,6 +498,9 @@ def check_args(args):
     for name in ("num_envs", "num_steps", "num_minibatches", "update_epochs", "total_timesteps"):
         if getattr(args, name) < 1:
             sys.exit(f"error: --{name.replace('_', '-')} must be >= 1 (got {getattr(args, name)})")
+    if args.stop_after is not None and args.stop_after < 1:
+        sys.exit(f"error: --stop-after must be >= 1 (got {args.stop_after}); it stops the run after the iteration "
+                 "that reaches that step, on the schedule of --total-timesteps")
     args.batch_size = args.num_envs * args.num_steps
     if args.batch_size % args.num_minibatches:
         sys.exit(f"error: --num-minibatches {args.num_minibatches} does not divide the batch of {args.batch_size} "
@@ -513,8 +520,8 @@ def parse_args():
     if args.resume or args.eval_model:
         saved = load_file(checkpoint_file(args.resume) if args.resume else args.eval_model)["args"]
         names = {f.name for f in dataclasses.fields(Args)}
-        defaults = Args(**{**{k: v for k, v in saved.items() if k in names},
-                           "resume": args.resume, "eval_model": args.eval_model})
+        defaults = Args(**{**{k: v for k, v in saved.items() if k in names},  # but for these, of this command only:
+                           "resume": args.resume, "eval_model": args.eval_model, "stop_after": args.stop_after})
         args = tyro.cli(Args, default=defaults)
         experiment = sorted(names - RESUMABLE_CHANGES) if args.resume else []
         changed = [n for n in experiment if getattr(args, n) != getattr(defaults, n)]
@@ -593,6 +600,13 @@ class Run:
                                                                             args.num_iterations)
         if self.finished:
             print(f"run {self.dir} is finished (global step {self.global_step}): nothing to resume", flush=True)
+        # --stop-after: this piece of the schedule ends after last_iteration; a later --resume goes on from there
+        self.last_iteration = args.num_iterations if args.stop_after is None else min(
+            args.num_iterations, -(-args.stop_after // args.batch_size))
+        self.done = self.finished or self.last_iteration < min(self.start_iteration, args.num_iterations)
+        if self.done and not self.finished:
+            print(f"run {self.dir} is at global step {self.global_step}, --stop-after {args.stop_after}: nothing "
+                  "to do; a larger --stop-after, or none, goes on", flush=True)
 
     def open_writer(self):
         """The TensorBoard writer (wandb mirrors it with --track), or a one-line exit. On a resume, TensorBoard's
@@ -633,12 +647,7 @@ class Run:
         self.agent, self.adam, self.start_time = agent, adam, time.time()
         if self.checkpoint is None:
             self.save(0, 0, state, lr)
-        if sys.stderr.isatty():  # without tqdm, or not on a terminal: report_progress prints lines
-            with contextlib.suppress(ImportError):
-                from tqdm import tqdm
-
-                self.bar = tqdm(total=self.args.num_iterations * self.args.batch_size, initial=self.global_step,
-                                unit="step", unit_scale=True, dynamic_ncols=True)
+        self.use_bar = sys.stderr.isatty()  # tqdm's bar on a terminal; without tqdm, or elsewhere, lines
 
     def save(self, iteration, global_step, state, lr, finished=False):
         """checkpoint.pt: the state after `iteration`, `state` the `snapshot` of when the agent last changed."""
@@ -647,6 +656,7 @@ class Run:
                              "finished": finished, "learning_rate": lr, "rpo_alpha": self.agent.rpo_alpha,
                              "agent": self.agent.state_dict(), "adam": self.adam, **state}, self.checkpoint_path)
             self.last_checkpoint = iteration
+            self.write_status(iteration, global_step, finished)
         except Exception as e:
             if self.last_checkpoint is None:  # a full disk, say: before any training
                 sys.exit(f"error: cannot write the checkpoint {self.checkpoint_path} ({e}); free space or pick "
@@ -654,9 +664,29 @@ class Run:
             print(f"warning: checkpoint of iteration {iteration} not written ({type(e).__name__}: {e}); training "
                   f"goes on, the last one written is of iteration {self.last_checkpoint}", file=sys.stderr, flush=True)
 
+    def write_status(self, iteration, global_step, finished):
+        """status.json beside the checkpoint: how far the run has got and its resolved Args, readable without torch
+        (a run killed outright still says "running", at its last checkpoint)."""
+        args, path = self.args, os.path.join(self.dir, "status.json")
+        state = ("finished" if finished else "interrupted" if self.stop else "stopped_early"
+                 if iteration == self.last_iteration < args.num_iterations else "running")
+        status = {"state": state, "global_step": global_step, "iteration": iteration, "num_iterations":
+                  args.num_iterations, "total_timesteps": args.total_timesteps, "stop_after": args.stop_after,
+                  "args": vars(args)}
+        with open(f"{path}.tmp", "w") as f:
+            json.dump(status, f, indent=1, default=str)
+        os.replace(f"{path}.tmp", path)
+
     def report_progress(self, iteration, global_step, sps, recent_returns):
         """The bar's step, steps/s and recent return; without a bar, a line every 10 iterations and at the end."""
-        recent, n = f"{np.mean(recent_returns):.1f}" if recent_returns else "-", self.args.num_iterations
+        recent, n = f"{np.mean(recent_returns):.1f}" if recent_returns else "-", self.last_iteration
+        if self.bar is None and self.use_bar:  # after the first iteration: the lines of its start stand above the bar
+            with contextlib.suppress(ImportError):
+                from tqdm import tqdm
+
+                self.bar = tqdm(total=n * self.args.batch_size, initial=self.global_step, unit="step",
+                                unit_scale=True, dynamic_ncols=True)
+            self.use_bar = self.bar is not None
         if self.bar is not None:
             self.bar.update(global_step - self.bar.n)
             self.bar.set_postfix_str(f"SPS={sps} return={recent}", refresh=False)
@@ -665,10 +695,20 @@ class Run:
             print(f"iteration {iteration}/{n} global_step={global_step} SPS={sps} return(last 10)={recent} "
                   f"left={left / 60:.1f} min", flush=True)
 
-    def finish(self, global_step, state, lr):
-        """The run's end: model.pt with --save-model, the evaluation, a checkpoint that says "finished". A signal
-        stops the evaluation, and then neither it nor "finished" is written: --resume does the end again."""
+    def finish(self, global_step, state, lr, recent_returns):
+        """The run's end: model.pt with --save-model, the evaluation, a checkpoint that says "finished", and a closing
+        line. A signal stops the evaluation, and then neither it nor "finished" is written: --resume does the end
+        again. A run that --stop-after ends short of its schedule only says where it stopped and how to go on."""
         args, agent = self.args, self.agent
+        if self.bar is not None:
+            self.bar.close()  # the closing line below the bar
+        logs = f"curves: tensorboard --logdir {os.path.dirname(self.dir) or '.'}"
+        recent = (f"{RECENT_RETURNS.format(len(recent_returns))} {np.mean(recent_returns):.2f}" if recent_returns
+                  else "no episode ended")
+        if self.last_iteration < args.num_iterations:
+            print(f"stopped at step {global_step} of {args.total_timesteps} (--stop-after {args.stop_after}), "
+                  f"{recent}: {self.dir}; go on with --resume {self.dir}; {logs}", flush=True)
+            return
         episodes = args.eval_episodes if args.eval_episodes is not None else 10 * args.save_model
         obs_stats = state["normalization"][0][0]  # env 0's observation statistics
         if args.save_model:
@@ -683,6 +723,7 @@ class Run:
                 print(f"eval: mean return {np.mean(returns):.3f} over {episodes} episodes: "
                       f"{' '.join(f'{r:.3f}' for r in returns)}", flush=True)
             self.save(args.num_iterations, global_step, state, lr, finished=True)
+            print(f"finished {self.dir}: {global_step} steps, {recent}; {logs}", flush=True)
 
     def close(self):
         """Close the logs, so that all the run wrote is on disk (with --track, the videos go to wandb), then put the
