@@ -11,7 +11,10 @@ as the scripts name them, `<env>__<method>__<seed>__<unix time>` (the method is 
   each method in a fixed colour, and a sweep's coefficients (`..._ent<c>`, `..._alpha<a>`) in colours
   ordered by value;
 - `table.md`, `table.csv`: the final return per task and method, Table-3 style (see FINAL), and
-  `runs.csv`: each run's final return, final entropy and last step;
+  `runs.csv`: each run's final return, final entropy, the step it reached (its last logged step), the
+  schedule's total (`--total-timesteps`) and its state (status.json's: finished, stopped_early, ...).
+  Runs stopped before their schedule's end (`--stop-after`, or interrupted) are said to be, e.g. "1.0M of
+  8M steps", in the table, the legends and the aggregates: never shown as finished shorter runs;
 - `coefficients.png`, `coefficients.md`, `coefficients.csv`, when the runs hold a sweep of two or more
   coefficients (`rpo_alpha<a>`, `..._ent<c>`): final return and final entropy against the coefficient on
   a log axis, mean ± sample std over seeds, PPO and RPO at their defaults as dashed lines;
@@ -22,6 +25,7 @@ as the scripts name them, `<env>__<method>__<seed>__<unix time>` (the method is 
 
 import argparse
 import csv
+import json
 import re
 import sys
 import warnings
@@ -89,7 +93,8 @@ def task_id(env_slug):
 
 
 def load_runs(root):
-    """{(task, method): {seed: scalars}}, with one run per seed."""
+    """{(task, method): {seed: scalars}}, with one run per seed, and {(task, method, seed): (last step, the schedule's
+    total or None, state or "")} from the run's status.json."""
     found = {}
     for run_dir in run_dirs(root):
         parts = run_dir.name.split("__")
@@ -99,11 +104,40 @@ def load_runs(root):
         scalars = read_scalars(run_dir)
         key = (task_id(parts[0]), parts[1], int(parts[2]))
         if key not in found or last_step(scalars) > found[key][0]:
-            found[key] = (last_step(scalars), scalars)
-    runs = defaultdict(dict)
-    for (task, method, seed), (_, scalars) in sorted(found.items()):
+            found[key] = (last_step(scalars), scalars, status_of(run_dir))
+    runs, progress = defaultdict(dict), {}
+    for (task, method, seed), (last, scalars, status) in sorted(found.items()):
         runs[task, method][seed] = scalars
-    return runs
+        progress[task, method, seed] = (last, status.get("total_timesteps"), status.get("state", ""))
+    return runs, progress
+
+
+def status_of(run_dir):
+    """The run's status.json ({} for runs of older scripts)."""
+    try:
+        return json.loads((run_dir / "status.json").read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def short(steps):
+    return f"{steps / 1e6:.1f}M" if steps >= 1e6 else f"{steps / 1e3:.1f}k" if steps >= 1e3 else str(steps)
+
+
+def stopped_note(progress, task, method):
+    """"1.0M of 8M steps" when a seed of (task, method) stopped before its schedule's end (the least step reached of
+    the largest schedule), else ""."""
+    stopped = [(last, total) for (t, m, _), (last, total, state) in progress.items()
+               if (t, m) == (task, method) and total and state != "finished"]
+    if not stopped:
+        return ""
+    total = max(total for _, total in stopped)
+    return f"{short(min(last for last, _ in stopped))} of {total / 1e6 if total >= 1e6 else total / 1e3:.3g}" \
+           f"{'M' if total >= 1e6 else 'k'} steps"
+
+
+STOPPED = ("'X of Y steps': runs stopped at step X of their schedule's Y (--stop-after, or interrupted), not finished "
+           "runs of X steps")
 
 
 def last_step(scalars):
@@ -161,7 +195,7 @@ def steps_label(x, _=None):
     return f"{x / 1e6:g}M" if abs(x) >= 1e6 else f"{x / 1e3:g}k" if x else "0"
 
 
-def plot_curves(runs, tag, ylabel, path, smooth):
+def plot_curves(runs, tag, ylabel, path, smooth, progress=None):
     import matplotlib.ticker
 
     plt = pyplot()
@@ -183,7 +217,9 @@ def plot_curves(runs, tag, ylabel, path, smooth):
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)  # steps no seed (or only one) has reached: nan
                 mean, std = np.nanmean(values, 0), np.nanstd(values, 0, ddof=1)  # the sample std, as the table's
-            line, = ax.plot(grid, mean, color=colors[method], label=f"{method} ({len(curves)})", lw=1.5)
+            note = stopped_note(progress or {}, task, method)
+            line, = ax.plot(grid, mean, color=colors[method], label=f"{method} ({len(curves)}{'; ' * bool(note)}{note})",
+                            lw=1.5)
             ax.fill_between(grid, mean - std, mean + std, color=colors[method], alpha=0.2, lw=0)
             shared[method] = (line, max(len(curves), shared.get(method, (None, 0))[1]))
         ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(steps_label))
@@ -199,6 +235,8 @@ def plot_curves(runs, tag, ylabel, path, smooth):
         fig.legend([line for line, _ in shared.values()], [f"{m} ({n})" for m, (_, n) in shared.items()],
                    loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=8)
     title = "mean over seeds (n) ± one sample std (ddof 1)" + (f", running mean of {smooth}" if smooth > 1 else "")
+    if any(stopped_note(progress or {}, t, m) for t, m in runs):
+        title += f"; {STOPPED}"
     fig.suptitle(f"{ylabel}:{' ' if cols > 1 else chr(10)}{title}", fontsize=12 if cols > 1 else 9)  # one panel: 2 lines
     fig.tight_layout()
     fig.savefig(path, dpi=110, bbox_inches="tight")
@@ -215,27 +253,39 @@ def final_table(runs):
     return rows
 
 
-def write_runs(runs, out):
-    """runs.csv: one line per run, what the table is made of."""
+def write_runs(runs, progress, out):
+    """runs.csv: one line per run, what the table is made of; last_step is the step the run reached."""
     with open(out / "runs.csv", "w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow(["task", "method", "seed", "final_return", "final_entropy", "episodes", "last_step"])
+        writer.writerow(["task", "method", "seed", "final_return", "final_entropy", "episodes", "last_step",
+                         "total_timesteps", "state"])
         for (task, method), seeds in sorted(runs.items()):
             for seed, scalars in sorted(seeds.items()):
+                _, total, state = progress.get((task, method, seed), (None, None, ""))
                 writer.writerow([task, method, seed, f"{final_return(scalars):.4f}", f"{final_entropy(scalars):.4f}",
-                                 len(scalars.get("charts/episodic_return", [])), last_step(scalars)])
+                                 len(scalars.get("charts/episodic_return", [])), last_step(scalars), total or "",
+                                 state])
 
 
-def write_table(rows, methods, out):
+def mean_cell(mean, std, n, digits=2, note=""):
+    """`mean ± std (n)`; one seed has no interval, and says so."""
+    spread = f" ± {std:.{digits}f} ({n}" if n > 1 else " (1 seed, no interval"
+    return f"{mean:.{digits}f}{spread}{'; ' * bool(note)}{note})"
+
+
+def write_table(rows, methods, out, progress=None):
     tasks = sorted({r[0] for r in rows})
-    cell = {(r[0], r[1]): f"{r[3]:.2f} ± {r[4]:.2f} ({r[2]})" for r in rows}
-    lines = [f"_{FINAL}_", "", "| task | " + " | ".join(methods) + " |", "|" + "---|" * (len(methods) + 1)]
+    notes = {(r[0], r[1]): stopped_note(progress or {}, r[0], r[1]) for r in rows}
+    cell = {(r[0], r[1]): mean_cell(r[3], r[4], r[2], note=notes[r[0], r[1]]) for r in rows}
+    caption = FINAL + (f"; {STOPPED}" if any(notes.values()) else "")
+    lines = [f"_{caption}_", "", "| task | " + " | ".join(methods) + " |", "|" + "---|" * (len(methods) + 1)]
     lines += [f"| {t} | " + " | ".join(cell.get((t, m), "–") for m in methods) + " |" for t in tasks]
     (out / "table.md").write_text("\n".join(lines) + "\n")
     with open(out / "table.csv", "w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow(["task", "method", "seeds", "final_return_mean", "final_return_std"])
-        writer.writerows([(t, m, n, f"{mean:.4f}", f"{std:.4f}") for t, m, n, mean, std in rows])
+        writer.writerow(["task", "method", "seeds", "final_return_mean", "final_return_std", "stopped_early"])
+        writer.writerows([(t, m, n, f"{mean:.4f}", f"{std:.4f}" if n > 1 else "", notes[t, m])
+                          for t, m, n, mean, std in rows])
     return "\n".join(lines)
 
 
@@ -267,7 +317,7 @@ def write_coefficients(rows, out):
     lines = [f"_{FINAL}; final entropy: the mean of the last {LAST_EPISODES} logged `losses/entropy` values of "
              "each run, mean ± std over seeds_", "", "| task | method | coefficient | final return | final entropy |",
              "|---|---|---|---|---|"]
-    lines += [f"| {task} | {method} | {value:g} | {rm:.2f} ± {rs:.2f} ({n}) | {em:.3f} ± {es:.3f} |"
+    lines += [f"| {task} | {method} | {value:g} | {mean_cell(rm, rs, n)} | {mean_cell(em, es, n, 3)} |"
               for _, task, method, value, n, rm, rs, em, es in rows]
     (out / "coefficients.md").write_text("\n".join(lines) + "\n")
     return "\n".join(lines)
@@ -330,7 +380,7 @@ def normalized_scores(runs, methods):
     return matrices, tasks, how
 
 
-def aggregates(runs, methods, out, reps):
+def aggregates(runs, methods, out, reps, progress=None):
     try:
         from rliable import library as rly
         from rliable import metrics, plot_utils
@@ -360,11 +410,17 @@ def aggregates(runs, methods, out, reps):
     with open(out / "aggregates.csv", "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(["method", "metric", "estimate", "ci95_low", "ci95_high"])
-        writer.writerows([(m, k, f"{v:.4f}", f"{lo:.4f}", f"{hi:.4f}") for m, k, v, lo, hi in rows])
+        writer.writerows([(m, k, f"{v:.4f}", f"{lo:.4f}", f"{hi:.4f}") for m, k, v, lo, hi in rows])  # see .md
     runs_per = ", ".join(f"{m} {matrices[m].shape[0]}" for m in methods)
     lines = [f"_{how}; runs per method: {runs_per}; 95% stratified-bootstrap intervals ({reps} resamples)_", "",
              "| method | metric | estimate | 95% interval |", "|---|---|---|---|"]
-    lines += [f"| {m} | {k} | {v:.3f} | [{lo:.3f}, {hi:.3f}] |" for m, k, v, lo, hi in rows]
+    one = {m for m in methods if matrices[m].shape[0] == 1}  # one run a task: every resample is the same
+    alone = [m in one or k == "P(improvement)" and {RPO, m.split(" > ")[-1]} & one for m, k, *_ in rows]
+    lines += [f"| {m} | {k} | {v:.3f} | {'1 seed, no interval' if a else f'[{lo:.3f}, {hi:.3f}]'} |"
+              for (m, k, v, lo, hi), a in zip(rows, alone)]
+    notes = sorted({n for t in tasks for m in methods if (n := stopped_note(progress or {}, t, m))})
+    if notes:
+        lines[0] = lines[0][:-1] + f"; runs stopped early ({', '.join(notes)}): {STOPPED}_"
     (out / "aggregates.md").write_text("\n".join(lines) + "\n")
 
     fig, _ = plot_utils.plot_interval_estimates(point, interval, metric_names=["IQM", "Mean"], algorithms=methods,
@@ -386,22 +442,22 @@ def main(argv=None):
     parser.add_argument("--smooth", type=int, default=1, help="running mean over this many points of each run")
     parser.add_argument("--reps", type=int, default=10000, help="bootstrap resamples of the aggregates")
     args = parser.parse_args(argv)
-    runs = load_runs(args.runs)
+    runs, progress = load_runs(args.runs)
     if not runs:
         sys.exit(f"error: no runs (TensorBoard event files) under {args.runs}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     methods = method_order(runs)
-    plot_curves(runs, "charts/episodic_return", "episodic return", out / "returns.png", args.smooth)
-    plot_curves(runs, "losses/entropy", "policy entropy", out / "entropy.png", args.smooth)
-    print(write_table(final_table(runs), methods, out))
-    write_runs(runs, out)
+    plot_curves(runs, "charts/episodic_return", "episodic return", out / "returns.png", args.smooth, progress)
+    plot_curves(runs, "losses/entropy", "policy entropy", out / "entropy.png", args.smooth, progress)
+    print(write_table(final_table(runs), methods, out, progress))
+    write_runs(runs, progress, out)
     rows = coefficient_rows(runs)
     if rows:
         print()
         print(write_coefficients(rows, out))
         plot_coefficients(runs, rows, out / "coefficients.png")
-    summary = aggregates(runs, methods, out, args.reps)
+    summary = aggregates(runs, methods, out, args.reps, progress)
     if summary:
         print()
         print(summary)
