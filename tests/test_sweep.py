@@ -1,6 +1,11 @@
 """benchmarks/sweep.py: the cross product, presets, dry run; real tiny jobs on the local and Ray backends."""
 
+import contextlib
+import csv
+import io
 import json
+import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -17,9 +22,11 @@ TINY = ["--", "--num-steps", "256", "--num-minibatches", "2", "--update-epochs",
 
 
 def dry_run(*flags):
-    result = run_sweep("--dry-run", *flags, cwd=ROOT)
-    assert result.returncode == 0, result.stderr
-    return [line.split() for line in result.stdout.splitlines()]
+    """The sweep's commands, in this process (the scripts imported once for the sweep's resolving)."""
+    said = io.StringIO()
+    with contextlib.redirect_stdout(said):
+        assert sweep.main(["--dry-run", *flags]) == 0
+    return [line.split() for line in said.getvalue().splitlines()]
 
 
 def flag(cmd, name):
@@ -98,7 +105,7 @@ def test_real_jobs_failure_and_rerun(tmp_path, backend):
 
     again = run_sweep(*flags, cwd=tmp_path)
     assert again.returncode == 1
-    assert "4 jobs, 2 already finished, 2 to run" in again.stdout
+    assert "4 jobs, 2 already done (finished), 2 to run" in again.stdout
     assert len(run_dirs(out)) == 2  # the finished jobs did not run again
     assert markers(out)["Pendulum-v1__ppo__1"] == status["Pendulum-v1__ppo__1"]
 
@@ -143,19 +150,22 @@ def test_interrupt_keeps_finished_jobs_and_a_rerun_resumes_the_stopped_one(metho
 
 
 def test_the_entropy_sweep_script_as_a_job_resumes_its_runs(tmp_path):
-    """`--scripts ppo_entropy_sweep.py`: one job trains a run per coefficient, named `..._ent<c>`, not after the
-    job; a rerun after an interrupt continues the stopped run in its folder and then trains the rest, once each."""
+    """`--scripts ppo_entropy_sweep.py` makes one job a coefficient, named as the script names its runs
+    (`..._ent<c>`), so that each run has one job that resumes it; a rerun after an interrupt continues the stopped
+    run in its folder and then trains the rest, once each."""
     out, steps = tmp_path / "runs", 256 * 60
     cmd = ["--scripts", "ppo_entropy_sweep.py", "--env-ids", "Pendulum-v1", "--seeds", "1", "--total-timesteps",
            str(steps), "--out", str(out), "--workers", "1", *TINY, "--checkpoint-every", "2",
            "--ent-coefs", "0.01", "0"]
+    assert [flag(c, "--exp-name") for c in dry_run(*cmd)] == ["ppo_entropy_sweep"] * 2
+    assert len(dry_run("--scripts", "ppo_entropy_sweep.py", "--env-ids", "Pendulum-v1", "--seeds", "1")) == 6
     first = "Pendulum-v1__ppo_entropy_sweep_ent0.01__1__*"
     interrupt_when_checkpointed([sys.executable, SWEEP, *cmd], lambda: out.glob(first + "/checkpoint.pt"), tmp_path)
-    assert markers(out)["Pendulum-v1__ppo_entropy_sweep__1"]["status"] == 75
+    assert markers(out)["Pendulum-v1__ppo_entropy_sweep_ent0.01__1"]["status"] == 75
     (stopped,) = out.glob(first)
     again = run_sweep(*cmd, cwd=tmp_path)
     assert again.returncode == 0, again.stdout + again.stderr
-    assert "1 to run (1 resumed)" in again.stdout
+    assert "2 to run (1 resumed)" in again.stdout
     runs = sorted(d.name.rsplit("__", 1)[0] for d in run_dirs(out))
     assert runs == ["Pendulum-v1__ppo_entropy_sweep_ent0.01__1", "Pendulum-v1__ppo_entropy_sweep_ent0__1"]
     assert list(out.glob(first)) == [stopped]  # continued in its folder
@@ -163,30 +173,112 @@ def test_the_entropy_sweep_script_as_a_job_resumes_its_runs(tmp_path):
         assert [s for s, _ in read_scalars(run)["charts/learning_rate"]] == list(range(256, steps + 1, 256)), run
 
 
-def test_a_rerun_with_another_command_is_refused(tmp_path):
-    """A marker records its job's command: a rerun that changes the experiment (the budget, a flag after `--`)
-    neither skips the finished job as done nor resumes it at the old budget; it stops with one line that names the
-    flags and the ways out. Flags that --resume accepts may change."""
+def test_a_rerun_with_other_arguments_is_refused_and_an_explicit_default_is_not(tmp_path):
+    """A job is its resolved arguments: a rerun that changes the experiment (the budget, a flag after `--`) neither
+    skips the finished job as done nor resumes it; it stops with one line that names the fields and the ways out.
+    A default given explicitly (`--dist normal`) is the same job; flags that --resume accepts may change."""
     out = tmp_path / "runs"
     base = ["--methods", "ppo", "--env-ids", "Pendulum-v1", "--seeds", "1", "--out", str(out), *TINY]
     assert run_sweep(*base[:-len(TINY)], "--total-timesteps", "256", *TINY, cwd=tmp_path).returncode == 0
     marker = markers(out)["Pendulum-v1__ppo__1"]
     for flags, said in [(["--total-timesteps", "512", *TINY], "--total-timesteps 256 then, 512 now"),
-                        (["--total-timesteps", "256", *TINY, "--gamma", "0.9"], "--gamma (absent) then, 0.9 now")]:
+                        (["--total-timesteps", "256", *TINY, "--gamma", "0.9"], "--gamma 0.99 then, 0.9 now")]:
         result = run_sweep(*base[:-len(TINY)], *flags, cwd=tmp_path)
         assert result.returncode == 1 and result.stdout.count("\n") == 0, result.stdout + result.stderr
         (line,) = result.stderr.strip().splitlines()
         assert line.startswith("error: job Pendulum-v1__ppo__1 in ") and said in line, line
+        assert "num-iterations" not in line  # what check_args computes is said only when alone
         assert "pick another --out" in line and "Pendulum-v1__ppo__1.json" in line, line
     assert markers(out)["Pendulum-v1__ppo__1"] == marker and len(run_dirs(out)) == 1  # nothing ran
     same = run_sweep(*base[:-len(TINY)], "--total-timesteps", "256", *TINY, "--checkpoint-every", "3", "--compile",
-                     cwd=tmp_path)
-    assert same.returncode == 0 and "1 already finished, 0 to run" in same.stdout, same.stdout + same.stderr
-    # without its marker, the job resumes its checkpoint with the job's flags: the script refuses another budget
-    (out / "_jobs" / "Pendulum-v1__ppo__1.json").unlink()
-    changed = run_sweep(*base[:-len(TINY)], "--total-timesteps", "512", *TINY, cwd=tmp_path)
-    assert changed.returncode == 1 and "(1 resumed)" in changed.stdout, changed.stdout
-    assert "--resume cannot change --total-timesteps" in (out / "_jobs" / "Pendulum-v1__ppo__1.log").read_text()
+                     "--dist", "normal", "--gamma=0.99", cwd=tmp_path)
+    assert same.returncode == 0 and "1 already done (finished), 0 to run" in same.stdout, same.stdout + same.stderr
+
+
+def copy_of_the_repo(tmp_path):
+    """The scripts and benchmarks/ in a folder of their own: a clone whose script files a user edits."""
+    repo = tmp_path / "repo"
+    (repo / "benchmarks").mkdir(parents=True)
+    for script in [*sweep.SCRIPTS, sweep.BATCHED]:
+        shutil.copy(ROOT / script, repo / script)
+    for module in (ROOT / "benchmarks").glob("*.py"):
+        shutil.copy(module, repo / "benchmarks" / module.name)
+    return repo
+
+
+def test_an_edited_default_in_the_script_file_is_another_experiment(tmp_path):
+    """The single-file workflow: edit a default in the script, rerun the sweep. The runs record the arguments they
+    ran with, the sweep resolves its command with the edited script's parser: the finished job is not skipped as
+    done (nor a checkpoint resumed with the old arguments), the rerun is refused and names the field."""
+    repo, out = copy_of_the_repo(tmp_path), tmp_path / "runs"
+    cmd = [sys.executable, str(repo / "benchmarks" / "sweep.py"), "--methods", "ppo", "--env-ids", "Pendulum-v1",
+           "--seeds", "1", "--total-timesteps", "256", "--out", str(out), *TINY]
+    assert subprocess.run(cmd, cwd=tmp_path, capture_output=True, timeout=300).returncode == 0
+    script = repo / "ppo_continuous.py"
+    text = script.read_text()
+    assert text.count("gamma: float = 0.99") == 1
+    script.write_text(text.replace("gamma: float = 0.99", "gamma: float = 0.9"))
+    again = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 1 and "--gamma 0.99 then, 0.9 now" in again.stderr, again.stdout + again.stderr
+    assert len(run_dirs(out)) == 1
+
+
+def test_flags_the_sweep_sets_and_repeated_names_are_refused(monkeypatch, tmp_path):
+    """Flags after `--` that the sweep sets itself would name runs the reruns never find (or resume another run);
+    one that a method sets would mislabel its runs; a method or task given twice makes two jobs of one name. Each is
+    one line, before anything runs."""
+    monkeypatch.chdir(tmp_path)
+    base = ["--methods", "ppo", "--env-ids", "Pendulum-v1", "--seeds", "2", "--dry-run"]
+    for extra, said in [(["--seed", "2"], "set --seed"), (["--exp-name", "x"], "set --exp-name"),
+                        (["--exp_name=x"], "set --exp-name"), (["--runs-dir", "x"], "set --runs-dir"),
+                        (["--resume", "x"], "set --resume"), (["--stop-after", "512"], "set --stop-after"),
+                        (["--total-timesteps", "4096"], "set --total-timesteps"),
+                        (["--env-id", "Hopper-v4"], "set --env-id")]:
+        with pytest.raises(SystemExit, match=f"error: the flags after -- {said}, which the sweep sets itself"):
+            sweep.main([*base, "--", *extra])
+    with pytest.raises(SystemExit, match="change --dist, which method ppo_normal sets"):
+        sweep.main(["--methods", "ppo_normal", *base[2:], "--", "--dist", "laplace"])
+    with pytest.raises(SystemExit, match="change --ent-coefs, which method ppo_ent0.01 sets"):
+        sweep.main(["--methods", "ppo_ent0.01", *base[2:], "--", "--ent-coefs", "0.5", "0"])
+    with pytest.raises(SystemExit, match="error: method ppo is given twice"):
+        sweep.main(["--methods", "ppo", "rpo", "ppo", *base[2:]])
+    with pytest.raises(SystemExit, match="error: task Pendulum-v1 is given twice"):
+        sweep.main([*base[:2], "--env-ids", "Pendulum-v1", "Pendulum-v1", *base[4:]])
+    with pytest.raises(SystemExit, match="refuses the flags .* Unrecognized options: --no-such"):
+        sweep.main([*base, "--", "--no-such", "1"])
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_stop_after_runs_a_sweep_in_pieces(tmp_path):
+    """`--stop-after` stops every run there, on the schedule of --total-timesteps; the same command again has nothing
+    to do; a larger value continues each run in its folder, and none runs it to the end. The markers, runs.csv and
+    the table say how far each run got, of which schedule."""
+    out, steps = tmp_path / "runs", 256 * 4
+    cmd = ["--methods", "ppo", "--env-ids", "Pendulum-v1", "--seeds", "1", "--total-timesteps", str(steps),
+           "--out", str(out), *TINY]
+    first = run_sweep(*cmd[:-len(TINY)], "--stop-after", "500", *TINY, cwd=tmp_path)
+    assert first.returncode == 0, first.stdout + first.stderr
+    marker = markers(out)["Pendulum-v1__ppo__1"]
+    assert (marker["state"], marker["global_step"], marker["total_timesteps"], marker["stop_after"]) == (
+        "stopped_early", 512, steps, 500)
+    (run,) = run_dirs(out)
+    figures = tmp_path / "figures"
+    plotted = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "plot.py"), str(out), "--out", str(figures),
+                              "--reps", "50"], capture_output=True, text=True, timeout=300)
+    assert plotted.returncode == 0, plotted.stderr
+    with open(figures / "runs.csv") as f:
+        (row,) = csv.DictReader(f)
+    assert (row["last_step"], row["total_timesteps"], row["state"]) == ("512", str(steps), "stopped_early")
+    assert "(1 seed, no interval; 512 of 1.02k steps)" in (figures / "table.md").read_text()
+    same = run_sweep(*cmd[:-len(TINY)], "--stop-after", "500", *TINY, cwd=tmp_path)
+    assert "1 already done (finished, or at --stop-after 500), 0 to run" in same.stdout, same.stdout + same.stderr
+    longer = run_sweep(*cmd[:-len(TINY)], "--stop-after", "768", *TINY, cwd=tmp_path)
+    assert longer.returncode == 0 and "1 to run (1 resumed)" in longer.stdout, longer.stdout + longer.stderr
+    assert markers(out)["Pendulum-v1__ppo__1"]["global_step"] == 768
+    rest = run_sweep(*cmd, cwd=tmp_path)
+    assert rest.returncode == 0 and "1 to run (1 resumed)" in rest.stdout, rest.stdout + rest.stderr
+    assert run_dirs(out) == [run] and markers(out)["Pendulum-v1__ppo__1"]["state"] == "finished"
+    assert [s for s, _ in read_scalars(run)["charts/learning_rate"]] == list(range(256, steps + 1, 256))
 
 
 def test_ray_jobs_get_the_drivers_compile_cache(monkeypatch, tmp_path):
@@ -209,19 +301,13 @@ def test_ray_jobs_get_the_drivers_compile_cache(monkeypatch, tmp_path):
     assert seen["runtime_env"] == {"env_vars": {"TORCHINDUCTOR_CACHE_DIR": str(tmp_path / "cache")}}
 
 
-def test_a_jobs_flags_are_read_as_the_scripts_read_them(tmp_path):
-    """`--a-b v`, `--a_b v` and `--a-b=v` are one flag to tyro, and 1e-2 is 0.01: the same command either way, and
-    an entropy-sweep job finds its coefficients in any spelling (else it would look for the default's runs)."""
-    spelled = ["--gamma=1e-2", "--ent_coefs", "0", "0.5", "--no-compile", "--seed", "-1"]
-    assert sweep.flags_of(spelled) == sweep.flags_of(["--gamma", "0.01", "--ent-coefs", "0.0", "5e-1", "--no-compile",
-                                                      "--seed=-1"])
+def test_a_jobs_flags_are_read_by_the_scripts_parser():
+    """`--a-b v`, `--a_b v` and `--a-b=v` are one flag to tyro, and 1e-2 is 0.01: the same resolved job either way,
+    and an entropy-sweep job finds its coefficients in any spelling."""
+    resolve = sweep.resolve
+    assert resolve("ppo_continuous.py", ("--gamma=1e-2", "--no-compile", "--seed", "-1")) == resolve(
+        "ppo_continuous.py", ("--gamma", "0.01", "--no_compile", "--seed=-1"))
     method = sweep.script_method("ppo_entropy_sweep.py")
-    for extra in (["--ent-coefs=0.5"], ["--ent_coefs", "0.5"], ["--ent-coefs", "5e-1"]):
-        assert sweep.Job(method, "Pendulum-v1", 1, 256, tuple(extra)).run_names() == ["ppo_entropy_sweep_ent0.5"]
-    default = sweep.Job(method, "Pendulum-v1", 1, 256).run_names()
-    assert default == [f"ppo_entropy_sweep_ent{c}" for c in ("0", "0.01", "0.05", "0.5", "1", "10")]
-    job = sweep.Job(sweep.METHODS["ppo"], "Pendulum-v1", 1, 256)
-    (tmp_path / "_jobs").mkdir()
-    sweep.paths(tmp_path, job)[1].write_text('{"status": 0, "comm')  # a marker cut short
-    with pytest.raises(SystemExit, match="cannot read the marker .*Pendulum-v1__ppo__1.json .*; remove it"):
-        sweep.finished(tmp_path, job)
+    for extra in (["--ent-coefs=0.5", "0"], ["--ent_coefs", "0.5", "0"], ["--ent-coefs", "5e-1", "0.0"]):
+        assert [m.label for m in sweep.one_run_each([method], extra)] == ["ppo_entropy_sweep_ent0.5",
+                                                                          "ppo_entropy_sweep_ent0"]
