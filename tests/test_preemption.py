@@ -41,10 +41,12 @@ def alive(pid):
 
 
 def kill(pid):
+    """SIGKILL; whether the process was there."""
     try:
         os.kill(pid, signal.SIGKILL)
+        return True
     except ProcessLookupError:
-        pass
+        return False
 
 
 def running_jobs(out):
@@ -90,7 +92,7 @@ def preempted_sweep(tmp_path, backend, rounds, kill_what):
     cmd = [sys.executable, SWEEP, "--methods", "ppo", "rpo", "--env-ids", "Pendulum-v1", "--seeds", "1",
            "--total-timesteps", str(STEPS), "--out", str(out), "--workers", "2", "--backend", backend, *TINY,
            "--checkpoint-every", "1"]
-    jobs = ["Pendulum-v1__ppo__1", "Pendulum-v1__rpo__1"]
+    jobs, kills = ["Pendulum-v1__ppo__1", "Pendulum-v1__rpo__1"], 0
     try:
         for _ in range(rounds):
             driver = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -98,7 +100,7 @@ def preempted_sweep(tmp_path, backend, rounds, kill_what):
             while not running_jobs(out) and driver.poll() is None and time.time() < deadline:
                 time.sleep(0.1)
             time.sleep(rng.uniform(0.2, 3.0))  # somewhere in a job's life: its start, a rollout, a checkpoint
-            kill_what(rng, out, driver)
+            kills += bool(kill_what(rng, out, driver))
             if driver.poll() is None:
                 try:
                     driver.wait(timeout=120)
@@ -109,6 +111,7 @@ def preempted_sweep(tmp_path, backend, rounds, kill_what):
             if result.returncode == 0:
                 break
         assert result.returncode == 0, (result.stdout + result.stderr)[-3000:] + f" PREEMPTION_SEED={SEED}"
+        assert kills, "nothing was killed"
     finally:
         kill_leftovers(out)
     return out, jobs
@@ -118,9 +121,8 @@ def kill_a_job_or_the_driver(rng, out, driver):
     """A running job's process, or the driver (its jobs go on as orphans)."""
     running = running_jobs(out)
     if running and rng.random() < 0.6:
-        kill(running[rng.choice(sorted(running))]["pid"])
-    else:
-        kill(driver.pid)
+        return kill(running[rng.choice(sorted(running))]["pid"])
+    return kill(driver.pid)
 
 
 def test_local_sweep_survives_sigkills(tmp_path):
@@ -137,7 +139,7 @@ def test_ray_sweep_survives_its_workers_killed(tmp_path):
         running = running_jobs(out)
         if running:
             marker = running[rng.choice(sorted(running))]
-            kill(marker["runner_pid"] if rng.random() < 0.7 else marker["pid"])
+            return kill(marker["runner_pid"] if rng.random() < 0.7 else marker["pid"])
 
     out, jobs = preempted_sweep(tmp_path, "ray", rounds=2, kill_what=kill_a_worker_or_a_job)
     check_complete(out, tmp_path, jobs)

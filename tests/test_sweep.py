@@ -311,3 +311,27 @@ def test_a_jobs_flags_are_read_by_the_scripts_parser():
     for extra in (["--ent-coefs=0.5", "0"], ["--ent_coefs", "0.5", "0"], ["--ent-coefs", "5e-1", "0.0"]):
         assert [m.label for m in sweep.one_run_each([method], extra)] == ["ppo_entropy_sweep_ent0.5",
                                                                           "ppo_entropy_sweep_ent0"]
+
+
+def test_every_task_of_every_preset_builds():
+    """Every preset lists only tasks that run on the supported stack (Pusher-v4 needs mujoco<3: Pusher-v5 instead):
+    each gym id is made, reset and stepped once, as the scripts import their families. The DeepMind Control suite
+    (the dmc preset's 51 tasks) is stepped task by task in test_dm_control.py, the batched tasks in test_batched.py:
+    here they are only matched against those lists."""
+    import gymnasium as gym
+    from conftest import load_script
+
+    script = load_script("ppo_continuous.py")
+    tasks = {t for name, (_, _, ts) in sweep.PRESETS.items() if name not in ("dmc", "isaacgym")
+             for t in (ts() if callable(ts) else ts)}
+    assert "Pusher-v5" in tasks and "Pusher-v4" not in tasks
+    for task in sorted(tasks):
+        script.import_env_family(task)
+        env = gym.make(task)
+        env.reset(seed=0)
+        env.step(env.action_space.sample())
+        env.close()
+    from dm_control import suite
+
+    assert sweep.all_dmc_tasks() == [f"dm_control/{d}-{t}-v0" for d, t in suite.ALL_TASKS]
+    assert set(sweep.PRESETS["isaacgym"][2]) == set(load_script(sweep.BATCHED).TASKS)
