@@ -331,6 +331,9 @@ def changed_args(job, out, resolved):
     return {}
 
 
+DERIVED = {"batch_size", "minibatch_size", "num_iterations"}  # check_args computes them from the flags
+
+
 def refuse_changed(out, jobs, resolved):
     """A one-line exit if a job's runs record other arguments than this sweep's (an edited default in the script
     file, another flag): skipping or resuming them would report them as this sweep's."""
@@ -338,7 +341,8 @@ def refuse_changed(out, jobs, resolved):
     if not changed:
         return
     job, diff = changed[0]
-    said = "; ".join(f"--{k.replace('_', '-')} {then} then, {now} now" for k, (then, now) in diff.items())
+    flags = {k: v for k, v in diff.items() if k not in DERIVED}
+    said = "; ".join(f"--{k.replace('_', '-')} {then} then, {now} now" for k, (then, now) in (flags or diff).items())
     more = f" (and {len(changed) - 1} more jobs)" if len(changed) > 1 else ""
     sys.exit(f"error: job {job.name}{more} in {out} ran other arguments ({said}); to run this one, pick another "
              f"--out, or remove {paths(out, job)[1]} and the job's run folders {out / job.run_prefix()}*, or rerun "
