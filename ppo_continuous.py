@@ -13,8 +13,9 @@ Laplace and Gumbel it depends only on the learned scale, never on the (perturbed
 
 import contextlib
 import dataclasses
-import json
 import glob
+import io
+import json
 import os
 import random
 import shutil
@@ -40,6 +41,8 @@ DISTRIBUTIONS = {"normal": Normal, "laplace": Laplace, "gumbel": Gumbel}
 @dataclass
 class Args:
     # Algorithm specific arguments (paper, Table 2)
+    rpo_alpha: float = 0.0  # RPO: the mean is shifted by z ~ U(-rpo_alpha, rpo_alpha) in the update; 0 is PPO
+    dist: str = "normal"  # the action distribution: normal, laplace or gumbel
     env_id: str = "HalfCheetah-v4"  # the id of the environment
     total_timesteps: int = 1000000  # total timesteps of the experiments
     learning_rate: float = 3e-4  # the learning rate of the optimizer
@@ -57,8 +60,6 @@ class Args:
     vf_coef: float = 0.5  # coefficient of the value function
     max_grad_norm: float = 0.5  # the maximum norm for the gradient clipping
     target_kl: Optional[float] = None  # the target KL divergence threshold
-    rpo_alpha: float = 0.0  # RPO: the mean is shifted by z ~ U(-rpo_alpha, rpo_alpha) in the update; 0 is PPO
-    dist: str = "normal"  # the action distribution: normal, laplace or gumbel
     bootstrap_truncated: bool = False  # bootstrap from the final observation's value at a truncation (the paper: no)
 
     # Experiment, logging and long runs
@@ -135,23 +136,32 @@ def make_envs(args, video_dir):
         sys.exit(f"error: {args.env_id}: {e}".replace("\n", " "))
     except gym.error.Error as e:
         sys.exit(f"error: unknown env id {args.env_id!r}: {e}; see the README's environment list".replace("\n", " "))
+    except ImportError as e:  # a task the installed stack cannot run (gymnasium 1.x: Pusher-v4 needs mujoco<3)
+        name = args.env_id.rsplit("-v", 1)[0]
+        newer = sorted(i for i in gym.registry if i.rsplit("-v", 1)[0] == name and i > args.env_id)
+        fix = f"use {newer[-1]}" if newer else "install the versions it names"
+        sys.exit(f"error: {args.env_id}: {e}; fix: {fix}".replace("\n", " "))
     except ValueError as e:
         sys.exit(f"error: {e}")
 
 
 def import_env_family(env_id):
-    """Gymnasium 1.x loads no plugins: import the package that registers `env_id`, if it needs one."""
+    """Gymnasium 1.x loads no plugins: import the package that registers `env_id`, if it needs one; then quiet what
+    the libraries print that a user cannot act on (`quiet_libraries`)."""
+    modules = []
     if env_id == "MinitaurBulletEnv-v0":  # the original's episode limit, as truncation
-        return gym.register(env_id, entry_point=MinitaurEnv, max_episode_steps=1000)
-    if env_id.startswith("dm_control/"):
+        gym.register(env_id, entry_point=MinitaurEnv, max_episode_steps=1000)
+        modules, pip_name = ["pybullet"], "pybullet"
+    elif env_id.startswith("dm_control/"):
         os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; some tasks abort without it
-        module, pip_name = "shimmy", "shimmy[dm-control]"
+        modules, pip_name = ["shimmy"], "shimmy[dm-control]"
     elif "Bullet" in env_id:
-        module, pip_name = "pybullet_envs_gymnasium", "pybullet-envs-gymnasium"
-    else:
-        return
-    with exit_on(ImportError, lambda e: f"{env_id} needs {module} ({e}); fix: pip install {pip_name}"):
-        __import__(module)
+        modules, pip_name = ["pybullet_envs_gymnasium", "pybullet"], "pybullet-envs-gymnasium"
+    for module in modules:  # pybullet's banner is C's print when it loads
+        with exit_on(ImportError, lambda e: f"{env_id} needs {module} ({e}); fix: pip install {pip_name}"), \
+                c_output_quiet():
+            __import__(module)
+    quiet_libraries()
 
 
 def layer_init(layer, std=np.sqrt(2), bias_const=0.0):
@@ -481,6 +491,49 @@ def exit_on(kinds, message):
         sys.exit(f"error: {message(e)}".replace("\n", " "))
 
 
+def quiet_libraries():
+    """Silence, narrowly, what a run's start printed that a user cannot act on: torch.compile's own use of the
+    deprecated torch.jit (shown since dm_control sets DeprecationWarnings to "always" when it loads: so this comes
+    after), gymnasium's note that a v4 task (the paper's) has a v5, MuJoCo's deprecation of `settotalmass`, which
+    gymnasium's v4 models use (its other warnings still print), and pybullet's `argv[0]=` at each connect."""
+    warnings.filterwarnings("ignore", r"`torch\.jit\.script_method` is deprecated", DeprecationWarning)
+    warnings.filterwarnings("ignore", r".*The environment \S+-v4 is out of date", DeprecationWarning)
+    import mujoco
+
+    mujoco.set_mju_user_warning(lambda text: None if "'settotalmass' is deprecated" in text else
+                                print(f"WARNING: {text}", file=sys.stderr, flush=True))
+    if "pybullet" in sys.modules and not hasattr(sys.modules["pybullet"].connect, "quiet"):
+        pybullet, connect = sys.modules["pybullet"], sys.modules["pybullet"].connect
+
+        def quiet_connect(*args, **kwargs):
+            with c_output_quiet():
+                return connect(*args, **kwargs)
+
+        pybullet.connect, quiet_connect.quiet = quiet_connect, True
+
+
+@contextlib.contextmanager
+def c_output_quiet():
+    """File descriptors 1 and 2 go to /dev/null inside, for a C library's printf; Python's output is flushed
+    before, C's buffers before the end, so nothing of either crosses the boundary (a Python exception still does)."""
+    import ctypes
+
+    for stream in (sys.stdout, sys.stderr):
+        if stream is not None:
+            stream.flush()
+    saved, devnull = [os.dup(1), os.dup(2)], os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 1)
+    os.dup2(devnull, 2)
+    try:
+        yield
+    finally:
+        ctypes.CDLL(None).fflush(None)
+        for fd, copy in zip((1, 2), saved):
+            os.dup2(copy, fd)
+            os.close(copy)
+        os.close(devnull)
+
+
 def check_args(args):
     """Refuse bad settings with a one-line message, before anything is built."""
     if args.dist not in DISTRIBUTIONS:
@@ -599,6 +652,8 @@ class Run:
         if self.done and not self.finished:
             print(f"run {self.dir} is at global step {self.global_step}, --stop-after {args.stop_after}: nothing "
                   "to do; a larger --stop-after, or none, goes on", flush=True)
+        if self.checkpoint is not None:  # the checkpoint's, should a kill have come between the two writes
+            self.write_status(self.last_checkpoint, self.global_step, self.finished)
 
     def open_writer(self):
         """The TensorBoard writer (wandb mirrors it with --track), or a one-line exit. On a resume, TensorBoard's
@@ -661,7 +716,7 @@ class Run:
         (a run killed outright still says "running", at its last checkpoint)."""
         args, path = self.args, os.path.join(self.dir, "status.json")
         state = ("finished" if finished else "interrupted" if self.stop else "stopped_early"
-                 if iteration == self.last_iteration < args.num_iterations else "running")
+                 if self.last_iteration <= iteration < args.num_iterations else "running")
         status = {"state": state, "global_step": global_step, "iteration": iteration, "num_iterations":
                   args.num_iterations, "total_timesteps": args.total_timesteps, "stop_after": args.stop_after,
                   "args": vars(args)}
@@ -907,8 +962,8 @@ class MinitaurEnv(gym.Env):
             for name in [n for n in sys.modules if n not in before or n in stand_ins or n == "gym.utils"]:
                 del sys.modules[name]
             sys.modules.update({n: m for n, m in before.items() if n in stand_ins})
-        with warnings.catch_warnings():  # its float64 bounds for float32 Boxes: gymnasium warns, harmlessly
-            warnings.simplefilter("ignore")
+        with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):  # its float64 bounds for float32 Boxes:
+            warnings.simplefilter("ignore")  # gymnasium warns, harmlessly; and it prints its urdf_root
             self._env, self.render_mode = env_class(), render_mode
         # the original builds its Boxes from the stand-in's spaces: gymnasium's, float32
         self.observation_space, self.action_space = self._env.observation_space, self._env.action_space

@@ -50,3 +50,14 @@ def test_scripts_share_their_fields():
     base = set(fields["ppo_continuous.py"])
     for s, names in fields.items():
         assert base <= set(names), (s, base - set(names))
+
+
+def test_help_lists_rpo_alpha_and_dist_first(script, capsys):
+    """The README's reading order: --help shows RPO's alpha and the distribution before the other Table 2 fields."""
+    import pytest
+    import tyro
+
+    with pytest.raises(SystemExit):
+        tyro.cli(load_script(script).Args, args=["--help"])
+    flags = [w for w in capsys.readouterr().out.split() if w.startswith("--") and w.strip("-") and w != "--help"]
+    assert flags[:3] == ["--rpo-alpha", "--dist", "--env-id"], flags[:5]
