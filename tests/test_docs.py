@@ -144,3 +144,30 @@ def test_the_quickstart_installs_the_extras_ci_installs():
     # the README's first command installs the package alone; the one before its test command, what CI installs
     assert set() in readme, "the README's quickstart should install the package alone ('pip install .') first"
     assert [e for e in readme if e] == ci, f"README quickstart installs extras {readme}; .ci/run {ci}"
+
+
+def pip_installs(commands):
+    """Each `pip install`'s words after `install`, less the options that change only what it prints."""
+    quiet = {"-q", "--quiet", "--root-user-action=ignore"}
+    return [[w for w in words[i + 2:] if w not in quiet] for words in commands
+            for i in range(len(words) - 1) if words[i].endswith("pip") and words[i + 1] == "install"]
+
+
+def test_ci_installs_nothing_the_quickstart_does_not():
+    """What CI passes is what a user gets: no constraints file, pin or index of CI's own."""
+    readme, ci = pip_installs(quickstart_commands()), pip_installs(ci_commands())
+    assert ci and all(install in readme for install in ci), f".ci/run installs {ci}; the README {readme}"
+
+
+def test_nothing_points_outside_the_project():
+    """A user's clone has nothing beside it (no shared folder, no developers' guide): no tracked file may cite them."""
+    import subprocess
+
+    files = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True,
+                           check=True).stdout.split()
+    for name in files:
+        path = ROOT / name
+        if path.suffix in (".py", ".md", ".toml", ".txt", ".cfg", "") and path.is_file():
+            text = path.read_text(errors="ignore")
+            outside = [cited for cited in ("../" + "shared", "DEVELOPERS" + ".md") if cited in text]
+            assert not outside, f"{name} cites {outside}"
