@@ -1,13 +1,15 @@
 """Bad input ends with a non-zero exit and one line naming the problem and the fix, before training;
 a script runs alone, copied into an empty folder; importing a script trains nothing."""
 
+import runpy
 import shutil
 import subprocess
 import sys
+from types import SimpleNamespace
 
 import pytest
 
-from conftest import ROOT, SMALL, run_script
+from conftest import ROOT, SCRIPTS, SMALL, run_script
 
 BAD_INPUT = [
     (["--env-id", "NoSuchEnv-v0"], "unknown env id"),
@@ -29,10 +31,32 @@ def assert_one_line_error(result, expected, tmp_path):
     assert not (tmp_path / "runs").exists()  # refused before anything was written
 
 
+def run_entry_point(script, *flags, cwd, monkeypatch, capfd):
+    """The script's command line run in this process, through its entry point as `python script flags` runs it (the
+    file executed as __main__, in cwd), for an exit: what the process would print and exit with. A process adds
+    the interpreter, which prints a SystemExit's message as the one line of stderr and exits 1 (test_bad_input
+    runs ppo_continuous.py's in processes); capfd takes what anything else wrote, C libraries' output too."""
+    monkeypatch.chdir(cwd)
+    monkeypatch.setattr(sys, "argv", [script, *flags])
+    capfd.readouterr()
+    with pytest.raises(SystemExit) as stopped:  # any other exception: a traceback
+        runpy.run_path(str(ROOT / script), run_name="__main__")
+    out, err = capfd.readouterr()
+    code = stopped.value.code
+    if isinstance(code, str):
+        return SimpleNamespace(returncode=1, stdout=out, stderr=err + code + "\n")
+    return SimpleNamespace(returncode=code or 0, stdout=out, stderr=err)
+
+
 @pytest.mark.parametrize("flags, expected", BAD_INPUT)
-def test_bad_input(script, flags, expected, tmp_path):
+def test_bad_input(script, flags, expected, tmp_path, monkeypatch, capfd):
+    """ppo_continuous.py's as processes, as a user meets them; the other scripts', which share its argument checks
+    (test_shared_blocks) but have entry points, Args and train of their own, through their entry points here."""
     env = [] if "--env-id" in flags else ["--env-id", "Pendulum-v1"]
-    result = run_script(script, *env, *flags, cwd=tmp_path)
+    if script == "ppo_continuous.py":
+        result = run_script(script, *env, *flags, cwd=tmp_path)
+    else:
+        result = run_entry_point(script, *env, *flags, cwd=tmp_path, monkeypatch=monkeypatch, capfd=capfd)
     assert_one_line_error(result, expected, tmp_path)
 
 
@@ -66,10 +90,15 @@ def test_runs_alone_in_an_empty_folder(script, tmp_path):
     assert list((tmp_path / "runs").iterdir())
 
 
-def test_import_trains_nothing(script, tmp_path):
-    code = (f"import sys; sys.path.insert(0, {str(ROOT)!r}); import {script[:-3]} as m; "
-            "agent = m.Agent(3, 1); import torch; print(agent.get_value(torch.zeros(2, 3)).shape)")
+def test_import_trains_nothing(tmp_path):
+    """Every script imported in a fresh process (one for all five: each import is its own module) trains nothing,
+    prints nothing and gives an Agent that works."""
+    code = (f"import sys, os, importlib, torch; sys.path.insert(0, {str(ROOT)!r})\n"
+            f"for name in {[s[:-3] for s in SCRIPTS]!r}:\n"
+            "    m = importlib.import_module(name)\n"
+            "    assert not os.path.exists('runs'), name\n"
+            "    print(name, m.Agent(3, 1).get_value(torch.zeros(2, 3)).shape)")
     result = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
-    assert result.stdout.strip() == "torch.Size([2, 1])"
+    assert result.stdout.splitlines() == [f"{s[:-3]} torch.Size([2, 1])" for s in SCRIPTS]
     assert not (tmp_path / "runs").exists()

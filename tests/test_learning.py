@@ -4,7 +4,10 @@ average over seeds: a run repeats exactly on one machine and library set, not on
 round otherwise and the trajectories part), so one seed's run is one draw. RPO's seed 1 ended at -204
 on one machine and at -732 on another, where CI runs. So most of RPO's five seeds (three or more) must end
 above the bound and most of PPO's below it. Budget, seeds and bound were chosen from measured runs
-(docs/tests.md)."""
+(docs/tests.md). A script's seeds run one at a time until the majority is decided, as the later ones could not
+change the verdict: three RPO seeds above the bound pass, three below fail (a wrong sign in the loss fails after
+three runs), and PPO alike; the order puts first the seeds that decided it on CI's machine (its RPO seed 1 had
+not learned by the end), so there each script needs three runs of five."""
 
 import numpy as np
 import pytest
@@ -12,15 +15,19 @@ import pytest
 from conftest import read_scalars, run_dirs, run_script
 
 STEPS = 600_000  # 292 iterations of 2048 steps: 598,016
-SEEDS = (1, 2, 3, 4, 5)
+SEEDS = {"rpo_continuous.py": (2, 3, 4, 5, 1), "ppo_continuous.py": (1, 2, 3, 4, 5)}  # any order: the same verdict
 BOUND = -450  # the mean of the last 10 episodes, as the results tables report; measured values in docs/tests.md
+MAJORITY = 3  # of five seeds
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("script", ["rpo_continuous.py", "ppo_continuous.py"])
 def test_rpo_learns_pendulum_where_ppo_does_not(script, tmp_path):
     finals = {}
-    for seed in SEEDS:
+    for seed in SEEDS[script]:
+        learned = sum(final > BOUND for final in finals.values())
+        if learned >= MAJORITY or len(finals) - learned >= MAJORITY:  # decided: the other seeds cannot change it
+            break
         cwd = tmp_path / f"seed{seed}"
         cwd.mkdir()
         result = run_script(script, "--env-id", "Pendulum-v1", "--total-timesteps", str(STEPS), "--seed", str(seed),
@@ -33,6 +40,7 @@ def test_rpo_learns_pendulum_where_ppo_does_not(script, tmp_path):
     print(f"{script}: the mean of the last 10 episodes, by seed: {finals}")
     learned = sum(final > BOUND for final in finals.values())
     if script == "rpo_continuous.py":
-        assert learned >= 3, f"RPO did not learn Pendulum-v1 in most seeds: {finals}"
+        assert learned >= MAJORITY, f"RPO did not learn Pendulum-v1 in most seeds: {finals}"
     else:
-        assert learned <= 2, f"PPO learned Pendulum-v1 in most seeds: {finals} (the paper's figure 7 says it does not)"
+        assert len(finals) - learned >= MAJORITY, (f"PPO learned Pendulum-v1 in most seeds: {finals} (the paper's "
+                                                   "figure 7 says it does not)")
