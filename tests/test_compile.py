@@ -5,7 +5,7 @@ import shutil
 
 import pytest
 
-from conftest import ONE_RUN, SMALL, metrics, read_scalars, run_dirs, run_script, train
+from conftest import ONE_RUN, SMALL, metrics, read_scalars, run_dirs, run_script
 
 DEFAULT = [flag for flag in SMALL if flag != "--no-compile"]  # SMALL on the default, compiled path
 FLAGS = ["--env-id", "Pendulum-v1", "--total-timesteps", "384", *DEFAULT]  # three iterations
@@ -20,29 +20,53 @@ def run(script, cwd, *flags, env=None):
     return result.stdout, metrics(read_scalars(run_dir))
 
 
+@pytest.fixture(scope="module")
+def shared(tmp_path_factory):
+    """The runs that several tests here read, each made once (a compiled run costs seconds of compilation):
+    shared("pair", script, *flags) is two runs of a script on the default path, with the default compile cache as
+    a user's runs have it, but RPO's pair (the cache test's) with an empty cache of its own: its first job compiles
+    from scratch, the second loads; shared("eager", script, *flags) is one --no-compile run."""
+    made = {}
+
+    def get(kind, script, *flags):
+        if (kind, script, flags) not in made:
+            folder = tmp_path_factory.mktemp(kind)
+            if kind == "pair":
+                cache = folder / "cache" if (script, flags) == ("rpo_continuous.py", ()) else None
+                env = {"TORCHINDUCTOR_CACHE_DIR": str(cache)} if cache else None
+                made[kind, script, flags] = (cache, run(script, folder / "a", *flags, env=env),
+                                             run(script, folder / "b", *flags, env=env))
+            else:
+                made[kind, script, flags] = run(script, folder, *flags, "--no-compile")
+        return made[kind, script, flags]
+
+    return get
+
+
+def compiled(out):
+    """Whether the run's first "update step:" line says it compiled (not the eager fallback)."""
+    return [line for line in out.splitlines() if line.startswith("update step:")][0].startswith(
+        "update step: compiled in ")
+
+
 @pytest.mark.parametrize("script, flags", [("ppo_continuous.py", []), ("rpo_continuous.py", []),
                                            ("rpo_anneal.py", []), ("ppo_entropy_sweep.py", []),
                                            ("rad_drac_ppo.py", []), ("rad_drac_ppo.py", ["--method", "drac"])])
-def test_the_default_path_compiles_and_a_seed_repeats_its_run(script, flags, tmp_path):
-    first_out, first = run(script, tmp_path / "a", *flags)
-    second_out, second = run(script, tmp_path / "b", *flags)
-    for out in (first_out, second_out):
-        assert [line for line in out.splitlines() if line.startswith("update step:")][0].startswith(
-            "update step: compiled in "), out
+def test_the_default_path_compiles_and_a_seed_repeats_its_run(script, flags, shared):
+    _, (first_out, first), (second_out, second) = shared("pair", script, *flags)
+    assert compiled(first_out) and compiled(second_out), first_out + second_out
     assert first == second
 
 
-def test_the_next_job_loads_the_compiled_step_from_the_cache(tmp_path):
-    cache = {"TORCHINDUCTOR_CACHE_DIR": str(tmp_path / "cache")}  # empty: the first job compiles from scratch
-    first_out, first = run("rpo_continuous.py", tmp_path / "a", env=cache)
-    second_out, second = run("rpo_continuous.py", tmp_path / "b", env=cache)
-    assert f"(saved in the cache {tmp_path / 'cache'};" in first_out, first_out
-    assert f"(loaded from the cache {tmp_path / 'cache'};" in second_out, second_out
+def test_the_next_job_loads_the_compiled_step_from_the_cache(shared):
+    cache, (first_out, first), (second_out, second) = shared("pair", "rpo_continuous.py")
+    assert compiled(first_out) and f"(saved in the cache {cache};" in first_out, first_out
+    assert compiled(second_out) and f"(loaded from the cache {cache};" in second_out, second_out
     assert first == second
 
 
 @pytest.mark.parametrize("why", ["no compiler", "compiling fails"])
-def test_eager_fallback_says_why_and_runs_the_eager_step(why, tmp_path):
+def test_eager_fallback_says_why_and_runs_the_eager_step(why, tmp_path, shared):
     """Without a C++ compiler, or when compiling raises at the first call, the run says so in one line and goes
     on eager from that same step: its numbers are bitwise a --no-compile run's."""
     if why == "no compiler":  # a PATH with no compiler on it
@@ -54,7 +78,7 @@ def test_eager_fallback_says_why_and_runs_the_eager_step(why, tmp_path):
     out, fallback = run("rpo_continuous.py", tmp_path / "fallback", env=env)
     lines = [line for line in out.splitlines() if line.startswith("update step:")]
     assert len(lines) == 1 and lines[0].startswith(expected), out
-    _, eager = run("rpo_continuous.py", tmp_path / "eager", "--no-compile")
+    _, eager = shared("eager", "rpo_continuous.py")
     assert fallback == eager
 
 
@@ -71,18 +95,19 @@ def test_compiled_run_does_not_recompile_as_alpha_anneals(tmp_path):
 
 
 @pytest.mark.parametrize("script, flags", [("rpo_continuous.py", []), ("rad_drac_ppo.py", ["--method", "drac"])])
-def test_compiled_step_is_the_eager_step(script, flags, tmp_path):
+def test_compiled_step_is_the_eager_step(script, flags, shared):
     """Compiling changes the speed, not the update: the same losses up to float rounding (RPO's z and DrAC's
-    draws come from the same generators)."""
-    common = ["--env-id", "Pendulum-v1", "--total-timesteps", "384", *DEFAULT, *flags]
-    eager = train(script, tmp_path / "eager", *common, "--no-compile")
-    compiled = train(script, tmp_path / "compiled", *common)
+    draws come from the same generators). The runs: FLAGS (three iterations), compiled (the first of the pair
+    above) and --no-compile."""
+    _, eager = shared("eager", script, *flags)
+    _, (out, compiled_run), _ = shared("pair", script, *flags)
+    assert compiled(out), out
     tags = ["losses/value_loss", "losses/policy_loss", "losses/entropy"]
     tags += ["losses/drac_policy", "losses/drac_value"] if "drac" in flags else []
     for tag in tags:
         assert len(eager[tag]) == 3, tag
-        assert [v for _, v in compiled[tag]] == pytest.approx([v for _, v in eager[tag]], rel=1e-4, abs=1e-6), tag
-    returns = [[v for _, v in run["charts/episodic_return"]] for run in (eager, compiled)]
+        assert [v for _, v in compiled_run[tag]] == pytest.approx([v for _, v in eager[tag]], rel=1e-4, abs=1e-6), tag
+    returns = [[v for _, v in run["charts/episodic_return"]] for run in (eager, compiled_run)]
     assert len(returns[0]) == 1 and returns[1] == pytest.approx(returns[0], rel=1e-4)
 
 
