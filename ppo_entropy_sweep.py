@@ -88,6 +88,7 @@ class Args:
     batch_size: tyro.conf.Suppress[int] = 0  # the batch size (computed in runtime)
     minibatch_size: tyro.conf.Suppress[int] = 0  # the mini-batch size (computed in runtime)
     num_iterations: tyro.conf.Suppress[int] = 0  # the number of iterations (computed in runtime)
+    sweep: tyro.conf.Suppress[str] = ""  # entropy sweep: the sweep's name (when it started), shared by its runs
 
 
 def make_env(env_id, idx, capture_video, video_dir, gamma):
@@ -966,8 +967,9 @@ class MinitaurEnv(gym.Env):
             for name in [n for n in sys.modules if n not in before or n in stand_ins or n == "gym.utils"]:
                 del sys.modules[name]
             sys.modules.update({n: m for n, m in before.items() if n in stand_ins})
-        with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):  # its float64 bounds for float32 Boxes:
-            warnings.simplefilter("ignore")  # gymnasium warns, harmlessly; and it prints its urdf_root
+        # its float64 bounds for float32 Boxes make gymnasium warn, harmlessly; and it prints its urdf_root
+        with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
+            warnings.simplefilter("ignore")
             self._env, self.render_mode = env_class(), render_mode
         # the original builds its Boxes from the stand-in's spaces: gymnasium's, float32
         self.observation_space, self.action_space = self._env.observation_space, self._env.action_space
@@ -989,7 +991,10 @@ class MinitaurEnv(gym.Env):
 
 
 def check_ent_coefs(args):
-    """entropy sweep: refuse an empty or negative list of coefficients."""
+    """entropy sweep: refuse an empty or negative list of coefficients, and --ent-coef (the sweep sets it)."""
+    if not (args.resume or args.eval_model) and args.ent_coef != Args.ent_coef:  # theirs is the saved run's
+        sys.exit(f"error: --ent-coef is set by the sweep, one run per coefficient of --ent-coefs; for a run at "
+                 f"{args.ent_coef:g} alone, give --ent-coefs {args.ent_coef:g}")
     if not args.ent_coefs:
         sys.exit("error: --ent-coefs needs at least one coefficient, e.g. --ent-coefs 0.0 0.01")
     if min(args.ent_coefs) < 0:
@@ -997,34 +1002,31 @@ def check_ent_coefs(args):
 
 
 def sweep_runs(args):
-    """entropy sweep: the Args of each coefficient's run, in order. With --resume: the checkpoint's run, then
-    each coefficient after its own, resuming the newest run of that name beside it that is of this sweep (see
-    `of_this_sweep`; a finished run does nothing), or else starting one."""
+    """entropy sweep: the Args of each coefficient's run, in order, named as one sweep. With --resume: the
+    checkpoint's run, then each coefficient after its own, resuming the newest run of that name beside it that is
+    of this sweep (see `of_this_sweep`; a finished run does nothing), or else starting one."""
     if not args.resume:
-        return [dataclasses.replace(args, ent_coef=c, exp_name=f"{args.exp_name}_ent{c:g}") for c in args.ent_coefs]
+        sweep = str(time.time_ns())
+        return [dataclasses.replace(args, ent_coef=c, exp_name=f"{args.exp_name}_ent{c:g}", sweep=sweep)
+                for c in args.ent_coefs]
     base = args.exp_name.removesuffix(f"_ent{args.ent_coef:g}")
-    resumed_dir = os.path.dirname(os.path.abspath(checkpoint_file(args.resume)))
-    runs_dir = os.path.dirname(resumed_dir)
+    runs_dir = os.path.dirname(os.path.dirname(os.path.abspath(checkpoint_file(args.resume))))
     runs = [args]
     for c in later_coefs(args):
         name = f"{base}_ent{c:g}"
         run_name = f"{args.env_id.replace('/', '-')}__{name}__{args.seed}__*"
         earlier = sorted(glob.glob(os.path.join(glob.escape(runs_dir), run_name, "checkpoint.pt")))
-        earlier = [path for path in earlier if of_this_sweep(path, args, resumed_dir)]
+        earlier = [path for path in earlier if of_this_sweep(path, args)]
         runs.append(dataclasses.replace(args, resume=earlier[-1] if earlier else None, runs_dir=runs_dir, ent_coef=c,
                                         exp_name=name))
     return runs
 
 
-def of_this_sweep(checkpoint_path, args, resumed_dir):
+def of_this_sweep(checkpoint_path, args):
     """entropy sweep: whether the run of `checkpoint_path` is of the sweep being resumed, not another one's in the
-    same folder: started no earlier than the resumed run, with its arguments (ent_coef, exp_name and the flags that
-    --resume may change aside)."""
-    started = [os.path.basename(d).rsplit("__", 1)[-1] for d in (os.path.dirname(checkpoint_path), resumed_dir)]
-    if not all(t.isdigit() for t in started) or int(started[0]) < int(started[1]):
-        return False
-    saved, ignored = load_file(checkpoint_path)["args"], {"ent_coef", "exp_name", *RESUMABLE_CHANGES}
-    return all(saved.get(name) == value for name, value in vars(args).items() if name not in ignored)
+    same folder: the sweep's name, recorded in every run's Args, is the resumed run's (runs written before the name
+    existed are no sweep's: a resume starts their coefficients anew)."""
+    return bool(args.sweep) and load_file(checkpoint_path)["args"].get("sweep") == args.sweep
 
 
 def later_coefs(args):

@@ -1036,8 +1036,9 @@ class MinitaurEnv(gym.Env):
             for name in [n for n in sys.modules if n not in before or n in stand_ins or n == "gym.utils"]:
                 del sys.modules[name]
             sys.modules.update({n: m for n, m in before.items() if n in stand_ins})
-        with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):  # its float64 bounds for float32 Boxes:
-            warnings.simplefilter("ignore")  # gymnasium warns, harmlessly; and it prints its urdf_root
+        # its float64 bounds for float32 Boxes make gymnasium warn, harmlessly; and it prints its urdf_root
+        with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
+            warnings.simplefilter("ignore")
             self._env, self.render_mode = env_class(), render_mode
         # the original builds its Boxes from the stand-in's spaces: gymnasium's, float32
         self.observation_space, self.action_space = self._env.observation_space, self._env.action_space
