@@ -319,8 +319,9 @@ def progress_of(job, folder):
 
 def changed_args(job, out, resolved):
     """{field: (recorded, now)} where a run folder of the job records other arguments than the sweep's command of it
-    resolves to, the fields that --resume may change aside (--stop-after among them: a larger one extends the run)."""
-    ignored = script_module(job.method.script).RESUMABLE_CHANGES | {"stop_after"}
+    resolves to, the fields that --resume may change aside (--stop-after among them: a larger one extends the run),
+    and the entropy sweep's name of its runs (a new one each time it starts)."""
+    ignored = script_module(job.method.script).RESUMABLE_CHANGES | {"stop_after", "sweep"}
     for folder in job.run_folders(out):
         recorded = recorded_args(job, folder)
         if recorded is not None:
