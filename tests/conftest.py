@@ -62,6 +62,19 @@ def train_in_process(module, tmp_path, **fields):
     return tmp_path / "runs" / module.train(args_in(module, tmp_path, **fields))
 
 
+def train_here(script, tmp_path, **fields):
+    """A short run of the script's train() in this process (args_in's settings and `fields`), as its entry point
+    would run it (the entropy sweep: the run of ONE_RUN's coefficient); returns the scalars of its one run. Cheaper
+    than a process by the interpreter's start and imports (2-4 s); the command line has tests of its own."""
+    module = load_script(script)
+    sweep = {"ent_coefs": (0.01,)} if script == "ppo_entropy_sweep.py" else {}
+    args = args_in(module, tmp_path, **sweep, **fields)
+    for run_args in module.sweep_runs(args) if sweep else [args]:
+        module.train(run_args)
+    (run_dir,) = run_dirs(tmp_path / "runs")
+    return read_scalars(run_dir)
+
+
 def metrics(scalars, tags=None):
     """Everything logged but the wall-clock figure (or only the tags in `tags`)."""
     return {t: v for t, v in scalars.items() if t != "charts/SPS" and (tags is None or t in tags)}

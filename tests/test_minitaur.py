@@ -4,10 +4,11 @@ import sys
 
 import numpy as np
 
-from conftest import SMALL, load_script, train
+from conftest import load_script, train_here
 from test_runs import TAGS
 
-MINITAUR = ["--env-id", "MinitaurBulletEnv-v0", "--total-timesteps", "2048", *SMALL]
+# on SMALL's settings, in this process; 1,024 steps end the first episode (at 1,000 steps at the latest)
+MINITAUR = dict(env_id="MinitaurBulletEnv-v0", total_timesteps=1024)
 
 
 def test_adapter_leaves_no_stand_ins_and_seeds_through_reset():
@@ -37,12 +38,12 @@ def test_episode_limit_is_truncation():
 
 
 def test_short_run_on_minitaur(script, tmp_path):
-    scalars = train(script, tmp_path, *MINITAUR)
+    scalars = train_here(script, tmp_path, **MINITAUR)
     for tag in TAGS:
         assert tag in scalars, tag
 
 
 def test_same_seed_same_first_episode(tmp_path):
-    first = train("rpo_continuous.py", tmp_path / "a", *MINITAUR, "--seed", "4")
-    second = train("rpo_continuous.py", tmp_path / "b", *MINITAUR, "--seed", "4")
+    first = train_here("rpo_continuous.py", tmp_path / "a", **MINITAUR, seed=4)
+    second = train_here("rpo_continuous.py", tmp_path / "b", **MINITAUR, seed=4)
     assert first["charts/episodic_return"][0] == second["charts/episodic_return"][0]

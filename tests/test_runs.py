@@ -3,7 +3,7 @@ a seed reproduces its run, and RPO at alpha 0 is PPO."""
 
 import pytest
 
-from conftest import SMALL, args_in, load_script, metrics, read_scalars, run_dirs, train
+from conftest import SMALL, metrics, train, train_here
 
 TAGS = ["charts/episodic_return", "charts/episodic_length", "charts/learning_rate", "charts/SPS",
         "charts/rpo_alpha", "losses/value_loss", "losses/policy_loss", "losses/entropy",
@@ -17,13 +17,7 @@ FAMILIES = {"Pendulum-v1": 256, "HalfCheetah-v4": 1024, "dm_control/cartpole-swi
 def test_short_run_writes_every_tag(script, env_id, tmp_path):
     """The script's train() in this process, on SMALL's settings (the command line's way to them, parse_args, is
     the same block in every script, and the processes of test_same_seed_same_run go through it)."""
-    module = load_script(script)
-    sweep = {"ent_coefs": (0.01,)} if script == "ppo_entropy_sweep.py" else {}  # ONE_RUN's coefficient
-    args = args_in(module, tmp_path, env_id=env_id, total_timesteps=FAMILIES[env_id], **sweep)
-    for run_args in module.sweep_runs(args) if sweep else [args]:  # the sweep's entry point: its coefficient's run
-        module.train(run_args)
-    (run_dir,) = run_dirs(tmp_path / "runs")
-    scalars = read_scalars(run_dir)
+    scalars = train_here(script, tmp_path, env_id=env_id, total_timesteps=FAMILIES[env_id])
     for tag in TAGS:
         assert tag in scalars, tag
     iterations = FAMILIES[env_id] // 128
