@@ -75,6 +75,19 @@ def train_here(script, tmp_path, **fields):
     return read_scalars(run_dir)
 
 
+def run_here(script, *flags, cwd, monkeypatch):
+    """`python script flags` in cwd, but in this process: the file executed as __main__ with that command line
+    (runpy), its one run's scalars returned. Cheaper than a process by the interpreter's start and imports."""
+    import runpy
+
+    cwd.mkdir(parents=True, exist_ok=True)
+    monkeypatch.chdir(cwd)
+    monkeypatch.setattr(sys, "argv", [script, *flags])
+    runpy.run_path(str(ROOT / script), run_name="__main__")
+    (run_dir,) = run_dirs(cwd / "runs")
+    return read_scalars(run_dir)
+
+
 def metrics(scalars, tags=None):
     """Everything logged but the wall-clock figure (or only the tags in `tags`)."""
     return {t: v for t, v in scalars.items() if t != "charts/SPS" and (tags is None or t in tags)}

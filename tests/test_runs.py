@@ -3,7 +3,7 @@ a seed reproduces its run, and RPO at alpha 0 is PPO."""
 
 import pytest
 
-from conftest import SMALL, metrics, train, train_here
+from conftest import SMALL, metrics, run_here, train, train_here
 
 TAGS = ["charts/episodic_return", "charts/episodic_length", "charts/learning_rate", "charts/SPS",
         "charts/rpo_alpha", "losses/value_loss", "losses/policy_loss", "losses/entropy",
@@ -44,16 +44,16 @@ def test_rpo_at_alpha_zero_is_ppo(tmp_path):
 
 @pytest.mark.parametrize("flags", [["--dist", "laplace"], ["--dist", "gumbel"], ["--bootstrap-truncated"],
                                    ["--num-envs", "2", "--target-kl", "0.01"], ["--no-anneal-lr", "--no-clip-vloss"]])
-def test_options_run(flags, tmp_path):
-    scalars = train("rpo_continuous.py", tmp_path, "--env-id", "Pendulum-v1", "--total-timesteps", "512",
-                    *SMALL, *flags)
+def test_options_run(flags, tmp_path, monkeypatch):
+    scalars = run_here("rpo_continuous.py", "--env-id", "Pendulum-v1", "--total-timesteps", "512", *SMALL, *flags,
+                       cwd=tmp_path, monkeypatch=monkeypatch)
     assert "charts/episodic_return" in scalars and "losses/entropy" in scalars
 
 
-def test_bootstrap_truncated_changes_the_update(tmp_path):
+def test_bootstrap_truncated_changes_the_update(tmp_path, monkeypatch):
     flags = ["--env-id", "Pendulum-v1", "--total-timesteps", "512", *SMALL]
-    plain = train("ppo_continuous.py", tmp_path / "a", *flags)
-    boot = train("ppo_continuous.py", tmp_path / "b", *flags, "--bootstrap-truncated")
+    plain = run_here("ppo_continuous.py", *flags, cwd=tmp_path / "a", monkeypatch=monkeypatch)
+    boot = run_here("ppo_continuous.py", *flags, "--bootstrap-truncated", cwd=tmp_path / "b", monkeypatch=monkeypatch)
     # Pendulum only truncates (at 200 steps): the first iteration ends no episode, so it is the same
     assert plain["losses/value_loss"][0] == boot["losses/value_loss"][0]
     assert plain["losses/value_loss"][-1] != boot["losses/value_loss"][-1]
