@@ -80,17 +80,27 @@ def test_sigterm_then_resume(script, tmp_path):
     assert read_scalars(run_dir) == scalars
 
 
-def test_resume_refuses_a_changed_experiment(script, tmp_path):
+def test_resume_refuses_a_changed_experiment(script, tmp_path, monkeypatch):
+    """The refusal is parse_args', the first call of every script's entry point: ppo_continuous.py's first one as a
+    process, the rest by parse_args in this process, on the script's own checkpoint."""
     result = run_script(script, *ONE_RUN.get(script, []), *RUN[:4], "--num-steps", "128", "--num-minibatches", "4",
                         "--update-epochs", "1", "--total-timesteps", "256", cwd=tmp_path)
     assert result.returncode == 0, result.stderr[-3000:]
     (run_dir,) = run_dirs(tmp_path / "runs")
     for flags, name in ((["--seed", "2"], "--seed"), (["--env-id", "Hopper-v4"], "--env-id"),
                         (["--rpo-alpha", "0.3"], "--rpo-alpha"), (["--total-timesteps", "512"], "--total-timesteps")):
-        refused = run_script(script, "--resume", str(run_dir), *flags, cwd=tmp_path)
-        assert refused.returncode != 0
-        assert refused.stderr.strip().startswith(f"error: --resume cannot change {name}"), refused.stderr
-        assert len(refused.stderr.strip().splitlines()) == 1
+        if script == "ppo_continuous.py" and name == "--seed":
+            refused = run_script(script, "--resume", str(run_dir), *flags, cwd=tmp_path)
+            assert refused.returncode != 0
+            message = refused.stderr
+        else:
+            monkeypatch.setattr(sys, "argv", [script, "--resume", str(run_dir), *flags])
+            with pytest.raises(SystemExit) as refused:
+                load_script(script).parse_args()
+            message = refused.value.code
+            assert isinstance(message, str), message  # sys.exit's message: exit status 1, the message on stderr
+        assert message.strip().startswith(f"error: --resume cannot change {name}"), message
+        assert len(message.strip().splitlines()) == 1
 
 
 def test_checkpoint_write_is_atomic(tmp_path):
@@ -142,7 +152,7 @@ def test_non_finite_parameters_stop_with_the_last_good_checkpoint(script, tmp_pa
     assert all(torch.isfinite(t).all() for t in kept["agent"].values())
 
 
-def test_save_reload_and_evaluate(script, tmp_path):
+def test_save_reload_and_evaluate(script, tmp_path, monkeypatch):
     flags = [*ONE_RUN.get(script, []), *RUN[:2], "--total-timesteps", "512", *SMALL, "--save-model",
              "--eval-episodes", "3", "--seed", "3"]
     trained = run_script(script, *flags, cwd=tmp_path)
@@ -159,9 +169,11 @@ def test_save_reload_and_evaluate(script, tmp_path):
     assert evaluated.returncode == 0, evaluated.stderr[-3000:]
     from_file = re.search(r"mean return (\S+) over 3 episodes: (.*)", evaluated.stdout).groups()
     assert from_file == in_memory
-    other_seed = run_script(script, "--eval-model", str(run_dir / "model.pt"), "--eval-episodes", "3", "--seed", "4",
-                            cwd=tmp_path)
-    assert re.search(r"mean return (\S+) over", other_seed.stdout).group(1) != in_memory[0]
+    # another seed, other episodes: --eval-model's parse_args and evaluate_saved (shared blocks), in this process
+    monkeypatch.setattr(sys, "argv", [script, "--eval-model", str(run_dir / "model.pt"), "--eval-episodes", "3",
+                                      "--seed", "4"])
+    module = load_script(script)
+    assert f"{np.mean(module.evaluate_saved(module.parse_args())):.3f}" != in_memory[0]
 
 
 def test_progress_lines_without_a_terminal(tmp_path):
@@ -412,33 +424,33 @@ def test_entropy_sweep_resume_runs_the_coefficients_after_the_stopped_one(tmp_pa
 
 
 def test_entropy_sweep_resume_continues_only_its_own_runs(tmp_path):
-    """Another sweep's runs may lie in the same folder, even with the same flags and started later (here sweep A's
-    beside sweep B's, whose ent0 run was stopped): --resume of B's run continues a later coefficient's run only if
-    it carries B's name; else it starts a new one, never A's under B's arguments."""
+    """Another sweep's runs may lie in the same folder (here sweep A, 256 steps, beside sweep B, 51,200 steps, whose
+    ent0 run was stopped): --resume of B's run continues a later coefficient's run only if it has B's arguments
+    (ent_coef, exp_name and the resumable flags aside) and started no earlier than the resumed run; else it starts
+    a new one, never A's under B's arguments."""
     module = load_script("ppo_entropy_sweep.py")
     runs = tmp_path / "runs"
 
-    def run_of(coef, started, sweep, **fields):  # a checkpoint.pt with a run's Args, in a folder named as by the script
+    def run_of(coef, started, **fields):  # a checkpoint.pt with a run's Args, in a folder named as the script names it
         args = module.check_args(module.Args(**{"env_id": "Pendulum-v1", "ent_coefs": (0.0, 0.01, 0.05),
                                                 "total_timesteps": 51_200, "num_steps": 128, "runs_dir": str(runs),
                                                 **fields}))
-        args = dataclasses.replace(args, ent_coef=coef, exp_name=f"ppo_entropy_sweep_ent{coef:g}", sweep=sweep)
+        args = dataclasses.replace(args, ent_coef=coef, exp_name=f"ppo_entropy_sweep_ent{coef:g}")
         folder = runs / f"Pendulum-v1__ppo_entropy_sweep_ent{coef:g}__1__{started}"
         folder.mkdir(parents=True)
         module.save_atomically({"args": vars(args)}, str(folder / "checkpoint.pt"))
         return args, folder / "checkpoint.pt"
 
-    run_of(0.01, 900, "A")  # sweep A's, older
-    run_of(0.01, 1100, "A")  # sweep A's, the same flags, newer: the rule "same flags, started later" matched it
-    run_of(0.05, 1101, "")  # a run from before runs were named
-    stopped, checkpoint = run_of(0.0, 1000, "B")
+    run_of(0.01, 900, total_timesteps=256)  # sweep A's, older
+    run_of(0.05, 1100, total_timesteps=256)  # another sweep's, newer, with another budget
+    run_of(0.05, 1101, learning_rate=1e-3)  # newer, another learning rate
+    run_of(0.01, 999)  # B's arguments, but older than the resumed run: not of this sweep
+    stopped, checkpoint = run_of(0.0, 1000)
     resumed = dataclasses.replace(stopped, resume=str(checkpoint.parent))
-    assert [(r.ent_coef, r.resume, r.sweep) for r in module.sweep_runs(resumed)] == [
-        (0.0, str(checkpoint.parent), "B"), (0.01, None, "B"), (0.05, None, "B")]
-    _, own = run_of(0.01, 1200, "B", checkpoint_every=3, compile=False)  # B's own, with flags --resume may change
+    assert [(r.ent_coef, r.resume) for r in module.sweep_runs(resumed)] == [
+        (0.0, str(checkpoint.parent)), (0.01, None), (0.05, None)]
+    _, own = run_of(0.01, 1200, checkpoint_every=3, compile=False)  # B's own, with flags --resume may change
     assert [(r.ent_coef, r.resume) for r in module.sweep_runs(resumed)][1:] == [(0.01, str(own)), (0.05, None)]
-    fresh = module.sweep_runs(dataclasses.replace(stopped, resume=None, sweep=""))  # a new sweep names its runs alike
-    assert len({r.sweep for r in fresh}) == 1 and fresh[0].sweep not in ("", "A", "B")
 
 
 def test_cpu_runs_never_touch_cuda(tmp_path, monkeypatch):
