@@ -1,10 +1,13 @@
 """rpo_continuous_batched.py: IsaacGym's Cartpole and BallBalance as batched MuJoCo worlds (warp's and C's), checked
-against the spec (../shared/specs/isaacgym-tasks.md) and against mujoco's own step; its training, PPO at alpha 0,
-resume."""
+against the spec (the task spec of docs/batched.md, "the spec" here) and against mujoco's own step; its training,
+PPO at alpha 0, resume."""
 
 import csv
+import functools
+import importlib.util
 import math
 import random
+import re
 import shutil
 import signal
 import subprocess
@@ -18,7 +21,10 @@ import torch
 
 from conftest import ROOT, load_script, read_scalars, run_dirs, run_script, sigterm_on_step, train_in_process
 
-pytest.importorskip("mujoco_warp")
+# skipped only where mujoco-warp is not installed: a mujoco-warp that is there but breaks on import (a version that
+# does not fit, say) fails the warp tests rather than skipping the file
+if importlib.util.find_spec("mujoco_warp") is None:
+    pytest.skip("mujoco-warp is not installed: pip install \".[batched]\"", allow_module_level=True)
 SCRIPT = "rpo_continuous_batched.py"
 B = load_script(SCRIPT)
 # a few iterations of every part of the loop, eager (compiling has its own tests)
@@ -33,7 +39,7 @@ def steps(env, action, n):
     return out
 
 
-# Cartpole (spec section 2)
+# Cartpole (the spec's Cartpole)
 
 @ENGINES
 def test_cartpole_first_step_resets_every_world_into_the_spec_ranges(engine):
@@ -97,8 +103,9 @@ def test_cartpole_observations_are_clipped_but_not_the_reward(engine):
 @ENGINES
 def test_cartpole_episodes_are_500_steps(engine):
     env = B.Cartpole(4, seed=6, device="cpu", engine=engine)
+    env.substeps = 0  # the episodes' bookkeeping is what is checked, the state held: no physics keeps 1000 steps short
     lengths, ends, returns = [], [], []
-    for k in range(1, 1100):
+    for k in range(1, 1001):
         env.qpos.zero_()  # held upright: only the timeout ends an episode
         env.qvel.zero_()
         _, _, done, (episode_return, length) = env.step(torch.zeros(4, 1))
@@ -113,19 +120,23 @@ def test_cartpole_batched_step_is_mujocos():
     env = B.Cartpole(8, seed=7, device="cpu", engine="warp")
     env.step(torch.zeros(8, 1))
     start_q, start_v = env.qpos.double().numpy().copy(), env.qvel.double().numpy().copy()
-    actions = torch.linspace(-0.02, 0.02, 8)[:, None]  # small: no world fails (a reset would overwrite it)
-    for _ in range(10):
-        assert not env.step(actions)[2].any()
+    # random, and small enough that no world fails (a reset would overwrite it)
+    actions = 0.05 * torch.randn(10, 8, 1, generator=torch.Generator().manual_seed(7))
+    for action in actions:
+        assert not env.step(action)[2].any()
     model = mujoco.MjModel.from_xml_string(B.CARTPOLE_XML)
     data = mujoco.MjData(model)
     for w in range(8):
-        data.qpos[:], data.qvel[:], data.ctrl[:] = start_q[w], start_v[w], actions[w].item()
-        for _ in range(20):  # 10 control steps of 2 substeps
-            mujoco.mj_step(model, data)
+        data.qpos[:], data.qvel[:] = start_q[w], start_v[w]
+        for action in actions[:, w, 0].tolist():
+            data.ctrl[:] = action
+            for _ in range(B.Cartpole.substeps):
+                mujoco.mj_step(model, data)
         assert np.abs(data.qpos - env.qpos[w].numpy()).max() < 1e-3, w
+    assert np.abs(env.qpos.numpy() - start_q).max() > 0.05  # the actions moved the worlds
 
 
-# BallBalance (spec section 3)
+# BallBalance (the spec's BallBalance)
 
 @pytest.fixture(scope="module", params=["warp", "mujoco"])
 def ball_balance(request):
@@ -172,25 +183,37 @@ def test_ball_balance_reward_is_the_spec_formula(ball_balance):
     ball, velocity = env.qpos[:, 13:16], env.qvel[:, 12:15]  # unclipped, as the reward sees them
     expected = 1 / (1 + (ball - torch.tensor([0, 0, 0.7])).norm(dim=1)) / (1 + velocity.norm(dim=1))
     assert torch.allclose(reward, expected, atol=1e-6)
-    rest = B.BallBalance(2, seed=9, device="cpu", engine=env.engine)
-    rest.step(torch.zeros(2, 3))
-    rest.qpos[:, 13:16], rest.qvel[:, 12:18] = torch.tensor([0.0, 0.0, 0.67]), 0.0
-    _, reward, _, _ = steps(rest, 0.0, 30)  # the ball settles at the tray's centre
-    assert torch.allclose(reward, torch.tensor(0.970), atol=0.003)  # the spec's reference
 
 
-@ENGINES
-def test_ball_balance_sensors_read_the_legs_wrench_on_the_tray(engine):
-    env = B.BallBalance(2, seed=10, device="cpu", engine=engine)
+@pytest.fixture(scope="module", params=["warp", "mujoco"])
+def at_rest(request):
+    """Two worlds come to rest, the knees held at 0, 30 steps after their reset: world 0's ball held away from the
+    bot, world 1's set down at the tray's centre to settle there. Their last step's observation and reward."""
+    env = B.BallBalance(2, seed=9, device="cpu", engine=request.param)
     env.step(torch.zeros(2, 3))
-    for _ in range(20):
-        env.qpos[:, 13:16], env.qvel[:, 12:18] = torch.tensor([3.0, 3.0, 0.3]), 0.0  # the ball away, at rest
-        obs, _, _, _ = env.step(torch.zeros(2, 3))
-    force = obs[0, 12:15] * 20
-    assert torch.allclose(force, torch.tensor([0, 0, 1.5708 * 9.81]), atol=0.02)  # the tray's weight, held up
-    for j, t in enumerate((0.0, 2 * math.pi / 3, 4 * math.pi / 3)):
-        s = torch.tensor([0.4 * math.cos(t), 0.4 * math.sin(t), 0.0])
-        assert torch.allclose(obs[0, 15 + 3 * j:18 + 3 * j] * 20, torch.cross(force, s, dim=0), atol=0.02), j
+    env.qpos[1, 13:16], env.qvel[1, 12:18] = torch.tensor([0.0, 0.0, 0.67]), 0.0
+    for _ in range(30):
+        env.qpos[0, 13:16], env.qvel[0, 12:18] = torch.tensor([3.0, 3.0, 0.3]), 0.0  # away, at rest
+        obs, reward, _, _ = env.step(torch.zeros(2, 3))
+    return obs, reward
+
+
+def test_ball_balance_rewards_a_ball_at_rest_on_the_tray_s_centre_0_970(at_rest):
+    _, reward = at_rest
+    assert torch.allclose(reward[1], torch.tensor(0.970), atol=0.003)  # the spec's reference
+
+
+def test_ball_balance_sensors_read_the_legs_wrench_on_the_tray(at_rest):
+    """At rest the legs and the ball hold up the tray's weight, whether the ball is on it or not, and each sensor's
+    torque is that force's about its point."""
+    obs, _ = at_rest
+    for world in (0, 1):
+        force = obs[world, 12:15] * 20
+        assert torch.allclose(force, torch.tensor([0, 0, 1.5708 * 9.81]), atol=0.02), world  # the tray's weight
+        for j, t in enumerate((0.0, 2 * math.pi / 3, 4 * math.pi / 3)):
+            s = torch.tensor([0.4 * math.cos(t), 0.4 * math.sin(t), 0.0])
+            torque = obs[world, 15 + 3 * j:18 + 3 * j] * 20
+            assert torch.allclose(torque, torch.cross(force, s, dim=0), atol=0.02), (world, j)
 
 
 @ENGINES
@@ -226,7 +249,7 @@ def test_ball_balance_ends_when_the_ball_falls_and_resets_only_there(engine):
 @ENGINES
 def test_ball_balance_episodes_are_499_steps(engine):
     env = B.BallBalance(2, seed=13, device="cpu", engine=engine)
-    env.substeps = 1  # the episodes' bookkeeping is what is checked, the ball held: one substep keeps 1000 steps short
+    env.substeps = 0  # the episodes' bookkeeping is what is checked, the ball held: no physics keeps 1000 steps short
     ends = []
     for k in range(1, 1000):
         env.qpos[:, 13:16], env.qvel[:, 12:18] = torch.tensor([0.0, 0.0, 0.67]), 0.0  # never falls
@@ -256,9 +279,10 @@ def test_ball_balance_batched_step_is_mujocos_without_the_ball():
         assert np.abs(data.qpos[:13] - env.qpos[w, :13].numpy()).max() < 1e-2, w
 
 
-# BallBalance's rigidity (spec 3.4): IsaacGym's attractors hold the feet on their points and its PhysX limits stop
-# the hips at 45 deg, whatever the knees are sent. Checked under an untrained policy's actions: the knee targets
-# integrate 0.2 clip(N(0, 1), -1, 1) rad a step (the task's clamp and scale), with the ball dropped as a reset drops it.
+# BallBalance's rigidity (the spec's pinned feet): IsaacGym's attractors hold the feet on their points and its PhysX
+# limits stop the hips at 45 deg, whatever the knees are sent. Checked under an untrained policy's actions: the knee
+# targets integrate 0.2 clip(N(0, 1), -1, 1) rad a step (the task's clamp and scale), the ball dropped as a reset drops
+# it.
 FEET = np.array([[0.4 * math.cos(t), 0.4 * math.sin(t), 0.02] for t in (0, 2 * math.pi / 3, 4 * math.pi / 3)])
 SENSORS = np.array([[0.4 * math.cos(t), 0.4 * math.sin(t), 0.0] for t in (0, 2 * math.pi / 3, 4 * math.pi / 3)])
 
@@ -286,7 +310,7 @@ def test_ball_balance_holds_under_random_actions_in_mujocos_step():
     feet, hips, tray, finite = [], [], [], True
     for _ in range(48):
         mujoco.mj_resetData(model, data)
-        # the ball as a reset draws it (spec 3.11)
+        # the ball as a reset draws it (the spec's reset)
         radius, phi, z = 0.001 + 0.499 * rng.random(), rng.uniform(-math.pi, math.pi), 1 + rng.random()
         data.qpos[13:16] = radius * math.cos(phi), radius * math.sin(phi), z
         inward = -(radius - 0.001) / 0.499 * 5 * rng.random()
@@ -307,21 +331,53 @@ def test_ball_balance_holds_under_random_actions_in_mujocos_step():
     assert_rigid(feet, hips, tray, finite)
 
 
-@ENGINES
-def test_ball_balance_holds_under_random_actions_in_the_batched_task(engine):
-    env = B.BallBalance(64, seed=15, device="cpu", engine=engine)
+@pytest.fixture(scope="module", params=["warp", "mujoco"])
+def random_actions(request):
+    """The batched task under an untrained policy's actions (64 worlds, 60 steps; the task clamps N(0, 1) to [-1, 1]),
+    with its own balls and resets (a world whose ball falls starts again). Per step: every world's state after it
+    and the state its last substep started from (the state its forces and pose are of), the knee targets, the
+    sensors' readings (what the observation holds, / 20 and clipped), the tray rotation they turn by, and whether
+    every value was finite."""
+    env = B.BallBalance(64, seed=15, device="cpu", engine=request.param)
+    starts, record = {}, []
+    with pytest.MonkeyPatch.context() as monkeypatch:
+        if env.engine == "warp":
+            step = env.mjw.step
+
+            def recording_step(model, data):
+                starts.update(enumerate(zip(env.qpos.double().numpy().copy(), env.qvel.double().numpy().copy())))
+                step(model, data)
+
+            monkeypatch.setattr(env, "mjw", type("Recording", (), {"step": staticmethod(recording_step)}))
+        else:
+            step, world = mujoco.mj_step, {id(data): w for w, data in enumerate(env.worlds)}
+
+            def recording_step(model, data):
+                starts[world[id(data)]] = data.qpos.copy(), data.qvel.copy()
+                step(model, data)
+
+            monkeypatch.setattr(mujoco, "mj_step", recording_step)
+        generator = torch.Generator().manual_seed(15)
+        for _ in range(60):
+            obs, reward, _, _ = env.step(torch.randn(64, 3, generator=generator))
+            finite = bool(all(torch.isfinite(t).all() for t in (env.qpos, env.qvel, obs, reward)))
+            qpos, qvel = zip(*(starts[w] for w in range(64)))
+            record.append((env.qpos.double().numpy().copy(), qpos, qvel, env.ctrl.double().numpy().copy(),
+                           env.sensor_readings().double().numpy(), env.tray_rotation().double().numpy(), finite))
+    return env, record
+
+
+def test_ball_balance_holds_under_random_actions_in_the_batched_task(random_actions):
+    env, record = random_actions
     model, data = env.mj_model, mujoco.MjData(env.mj_model)
-    generator = torch.Generator().manual_seed(15)
-    feet, hips, tray, finite = [], [], [], True
-    for _ in range(60):  # with the task's own balls and resets (a world whose ball falls starts again)
-        obs, reward, _, _ = env.step(torch.randn(64, 3, generator=generator))  # the task clamps to [-1, 1]
-        finite &= bool(all(torch.isfinite(t).all() for t in (env.qpos, env.qvel, obs, reward)))
-        for q in env.qpos.double().numpy():
+    feet, hips, tray = [], [], []
+    for after, *_ in record:
+        for q in after:
             data.qpos[:] = q
             feet += feet_off_their_points(model, data)
             hips.append(math.degrees(np.abs(q[[7, 9, 11]]).max()))
             tray.append(q[2])
-    assert_rigid(feet, hips, tray, finite)
+    assert_rigid(feet, hips, tray, all(finite for *_, finite in record))
 
 
 def tray_wrench(model, data):
@@ -348,63 +404,55 @@ def tray_wrench(model, data):
     return np.concatenate([rotation.T @ v for v in (force, *about_sensors)]), data.ncon
 
 
-@ENGINES
-def test_ball_balance_sensors_read_the_legs_and_balls_wrench_while_the_tray_moves(engine, monkeypatch):
-    env = B.BallBalance(16, seed=16, device="cpu", engine=engine)
-    starts = {}  # the state each world's substep starts from, of its last substep
-    if engine == "warp":
-        step = env.mjw.step
-
-        def recording_step(model, data):
-            starts.update(enumerate(zip(env.qpos.double().numpy().copy(), env.qvel.double().numpy().copy())))
-            step(model, data)
-
-        env.mjw = type("Recording", (), {"step": staticmethod(recording_step)})
-    else:
-        step, world = mujoco.mj_step, {id(data): w for w, data in enumerate(env.worlds)}
-
-        def recording_step(model, data):
-            starts[world[id(data)]] = data.qpos.copy(), data.qvel.copy()
-            step(model, data)
-
-        monkeypatch.setattr(mujoco, "mj_step", recording_step)
+def test_ball_balance_tray_rotation_is_mujocos_xmat_while_the_tray_tilts(random_actions):
+    """Issue 31: mujoco-warp >= 4.1's Data has no xmat (CI's pinned 4.0 hid it). On the installed versions, the tray
+    rotation the sensors turn by (from xquat, on both engines) is MuJoCo C's own data.xmat of the same state, under
+    random actions that tilt the tray by over 10 deg."""
+    env, record = random_actions
     model, data = env.mj_model, mujoco.MjData(env.mj_model)
-    tray = model.body("tray").id
-    generator = torch.Generator().manual_seed(16)
-    errors, tilts, spin, ball_contacts = [], [], [], 0
-    for k in range(30):
-        env.step(torch.randn(16, 3, generator=generator))
-        if k < 3:  # the first steps reset, the ball still above the tray
-            continue
-        readings = env.sensor_readings().double().numpy()  # what the observation holds, / 20 and clipped
-        qpos, qvel = zip(*(starts[w] for w in range(16)))  # the last substep's start: the state its forces are of
+    tray, errors, tilts = model.body("tray").id, [], []
+    for _, qpos, _, _, _, rotation, _ in record:
+        for w in range(64):
+            data.qpos[:] = qpos[w]
+            mujoco.mj_kinematics(model, data)
+            errors.append(np.abs(rotation[w] - data.xmat[tray].reshape(3, 3)).max())
+            tilts.append(math.degrees(math.acos(min(1.0, data.xmat[tray, 8]))))
+    assert max(tilts) > 10 and max(errors) < 1e-5, (max(tilts), max(errors))  # float32's rounding: about 1e-7
+
+
+def test_ball_balance_sensors_read_the_legs_and_balls_wrench_while_the_tray_moves(random_actions):
+    """Worlds 0-15 after the first 3 steps (which reset, the ball still above the tray): the sensors against the
+    wrench computed from MuJoCo's own quantities in the state the last substep started from."""
+    env, record = random_actions
+    model, data = env.mj_model, mujoco.MjData(env.mj_model)
+    tray_geom, errors, spin, ball_contacts = model.body_geomadr[model.body("tray").id], [], [], 0
+    for _, qpos, qvel, ctrl, readings, _, _ in record[3:]:
         for w in range(16):
-            data.qpos[:], data.qvel[:], data.ctrl[:] = qpos[w], qvel[w], env.ctrl[w].double().numpy()
+            data.qpos[:], data.qvel[:], data.ctrl[:] = qpos[w], qvel[w], ctrl[w]
             mujoco.mj_forward(model, data)
-            # the pose the sensors rotate by: the last substep's start
-            assert np.abs(env.tray_xmat[w].double().numpy() - data.xmat[tray].reshape(3, 3)).max() < 1e-5
             expected, ncon = tray_wrench(model, data)
-            ball_contacts += any(model.body_geomadr[tray] in (c.geom1, c.geom2)
-                                 for c in data.contact[:ncon])
+            ball_contacts += any(tray_geom in (c.geom1, c.geom2) for c in data.contact[:ncon])
             # against the world's largest reading: float32 and the solver's tolerance there (the net wrench is a
             # difference of the hips' forces, up to thousands of N against the servos), float64 here
             errors += [np.linalg.norm(got - want) / (1.0 + np.abs(expected).max())
                        for got, want in zip(readings[w].reshape(4, 3), expected.reshape(4, 3))]
-            tilts.append(math.degrees(math.acos(min(1.0, data.xmat[tray, 8]))))
             spin.append(np.linalg.norm(data.qacc[3:6]))
-    assert max(tilts) > 10 and max(spin) > 100 and ball_contacts > 10  # a moving, tilted tray, the ball on it
+    assert max(spin) > 100 and ball_contacts > 10  # a moving tray (its tilt: the test above), the ball on it
     assert max(errors) < 0.01, f"a sensor off by {100 * max(errors):.2f}% of its world's largest reading"  # 0.5%
 
 
 @ENGINES
 def test_ball_balance_resets_draw_the_spec_s_distributions(engine):
-    """Spec 3.11: radius d ~ U(0.001, 0.5), phi ~ U(-pi, pi), z ~ U(1, 2), the horizontal speed -(d - 0.001) / 0.499
-    x U(0, 5) toward the axis, vz -5; over many resets (Kolmogorov-Smirnov distances at 2048 draws, 0.036 at 1%)."""
-    n, T = 2048, 0.01
+    """The spec's reset: radius d ~ U(0.001, 0.5), phi ~ U(-pi, pi), z ~ U(1, 2), the horizontal speed
+    -(d - 0.001) / 0.499 x U(0, 5) toward the axis, vz -5; over many resets (Kolmogorov-Smirnov distances at 2048
+    draws, 0.036 at 1%)."""
+    n = 2048
     env = B.BallBalance(n, seed=17, device="cpu", engine=engine)
+    env.substeps = 1  # the draws are what is checked: the ball's flight after them, one substep, is undone below
     env.step(torch.zeros(n, 3))  # every world resets at its first step, then flies freely for T
     ball, velocity = env.qpos[:, 13:16].double().numpy(), env.qvel[:, 12:15].double().numpy()
     h, substeps = env.mj_model.opt.timestep, env.substeps
+    T = h * substeps
     assert np.allclose(velocity[:, 2], -5.0 - 9.81 * T, atol=1e-4)  # vz -5 exactly
     xy = ball[:, :2] - velocity[:, :2] * T  # where the reset put the ball
     z = ball[:, 2] + 5.0 * T + 9.81 * h * h * substeps * (substeps + 1) / 2
@@ -459,7 +507,10 @@ def test_a_short_run_writes_the_usual_tags(task, tmp_path):
     lengths = [v for _, v in scalars["charts/episodic_length"]]
     assert lengths and max(lengths) <= (500 if task == "Cartpole" else 499)
     again = run_script(SCRIPT, "--eval-model", str(run_dir / "model.pt"), "--eval-episodes", "3", cwd=tmp_path)
-    assert again.returncode == 0 and f"mean return {scalars['eval/episodic_return'][0][1]:.3f}" in again.stdout
+    assert again.returncode == 0, again.stderr[-3000:]
+    # the same return to the 3 decimals printed (the log holds a float32: once 71.912 printed, 71.913 logged)
+    printed = float(re.search(r"mean return (-?[0-9.]+)", again.stdout)[1])
+    assert abs(printed - scalars["eval/episodic_return"][0][1]) < 1e-3, again.stdout
 
 
 def train_batched(tmp_path, **fields):
@@ -484,9 +535,8 @@ def test_alpha_acts_only_through_the_update_s_perturbation_and_zero_is_ppo(tmp_p
 
 
 def test_the_defaults_are_cleanrl_s_isaacgym_settings():
-    """The spec's 4.2 (CleanRL's ppo_continuous_action_isaacgym, which its benchmark runs unchanged) and 4.3 (RPO,
-    alpha 0.5; figure 8's 100M steps), written here from ../shared/specs/isaacgym-tasks.md, not read from the
-    script."""
+    """The spec's training settings (CleanRL's ppo_continuous_action_isaacgym, which its benchmark runs unchanged;
+    RPO, alpha 0.5; figure 8's 100M steps), written here from docs/batched.md, not read from the script."""
     expected = {"num_envs": 4096, "num_steps": 16, "num_minibatches": 2, "update_epochs": 4, "learning_rate": 0.0026,
                 "anneal_lr": False, "gamma": 0.99, "gae_lambda": 0.95, "norm_adv": True, "clip_coef": 0.2,
                 "clip_vloss": False, "ent_coef": 0.0, "vf_coef": 2.0, "max_grad_norm": 1.0, "target_kl": None,
@@ -590,7 +640,9 @@ def test_the_c_step_runs_the_worlds_as_mujoco_warp_does():
         action = torch.randn(16, 1, generator=generator)
         (obs_w, reward_w, done_w, _), (obs_c, reward_c, done_c, _) = (env.step(action) for env in envs)
         assert torch.equal(done_w, done_c)
-        assert (obs_w - obs_c).abs().max() < 1e-4 and (reward_w - reward_c).abs().max() < 1e-4  # 1.6e-5 measured
+        # float32 rounding, about 1e-6 a step, grows along the chaotic trajectories: at most 5.5e-5 (mujoco-warp 4.0,
+        # 4.2) and 1.6e-4 (4.1) measured; a modelling difference (a force, a substep, a reset) is 1e-2 and more
+        assert (obs_w - obs_c).abs().max() < 1e-3 and (reward_w - reward_c).abs().max() < 1e-3
         dones += int(done_w.sum())
     assert dones > 100
 
@@ -710,12 +762,18 @@ def test_the_figure_8_preset_sweeps_both_tasks_at_100m_steps_and_plots_like_the_
     assert (tmp_path / "figures" / "returns.png").stat().st_size > 5000
 
 
-def test_the_throughput_table_of_the_batched_script(tmp_path):
-    result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "throughput.py"), "--batched", "--num-envs",
-                             "32", "--iterations", "2", "--extra", "--no-compile"], cwd=tmp_path,
-                            capture_output=True, text=True, timeout=600)
-    assert result.returncode == 0, result.stderr[-2000:]
-    header, _, *rows = [line.strip("| ").split(" | ") for line in result.stdout.splitlines() if line.startswith("|")]
+def test_the_throughput_table_of_the_batched_script(tmp_path, monkeypatch, capsys):
+    """The table of `throughput.py --batched`, its main in this process (its training runs are processes of their
+    own), the task step measured over 4 steps a row, not 50: the table is checked, not the speed."""
+    from benchmarks import throughput
+
+    monkeypatch.setattr(throughput, "batched_step_sps", functools.partial(throughput.batched_step_sps, world_steps=128))
+    monkeypatch.setattr(sys, "argv", ["throughput.py", "--batched", "--num-envs", "32", "--iterations", "2",
+                                      "--extra", "--no-compile"])
+    monkeypatch.chdir(tmp_path)
+    throughput.main()
+    header, _, *rows = [line.strip("| ").split(" | ") for line in capsys.readouterr().out.splitlines()
+                        if line.startswith("|")]
     assert header[:7] == ["task", "device", "engine", "worlds", "script", "task step (world-steps/s)",
                           "task step (world-steps / CPU s)"]
     assert [row[:4] for row in rows] == [[task, "cpu", engine, "32"] for task in ("Cartpole", "BallBalance")
