@@ -218,8 +218,8 @@ def plot_curves(runs, tag, ylabel, path, smooth, progress=None):
                 warnings.simplefilter("ignore", RuntimeWarning)  # steps no seed (or only one) has reached: nan
                 mean, std = np.nanmean(values, 0), np.nanstd(values, 0, ddof=1)  # the sample std, as the table's
             note = stopped_note(progress or {}, task, method)
-            line, = ax.plot(grid, mean, color=colors[method], label=f"{method} ({len(curves)}{'; ' * bool(note)}{note})",
-                            lw=1.5)
+            label = f"{method} ({len(curves)}{'; ' * bool(note)}{note})"
+            line, = ax.plot(grid, mean, color=colors[method], label=label, lw=1.5)
             ax.fill_between(grid, mean - std, mean + std, color=colors[method], alpha=0.2, lw=0)
             shared[method] = (line, max(len(curves), shared.get(method, (None, 0))[1]))
         ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(steps_label))
@@ -237,7 +237,8 @@ def plot_curves(runs, tag, ylabel, path, smooth, progress=None):
     title = "mean over seeds (n) ± one sample std (ddof 1)" + (f", running mean of {smooth}" if smooth > 1 else "")
     if any(stopped_note(progress or {}, t, m) for t, m in runs):
         title += f"; {STOPPED}"
-    fig.suptitle(f"{ylabel}:{' ' if cols > 1 else chr(10)}{title}", fontsize=12 if cols > 1 else 9)  # one panel: 2 lines
+    # one panel: the title on 2 lines
+    fig.suptitle(f"{ylabel}:{' ' if cols > 1 else chr(10)}{title}", fontsize=12 if cols > 1 else 9)
     fig.tight_layout()
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
@@ -361,7 +362,8 @@ def normalized_scores(runs, methods):
     """{method: (runs x tasks) array} of normalized final returns, the tasks every method ran, each method's
     run count cut to its smallest over those tasks; and a sentence saying how they were normalized."""
     tasks = sorted(t for t in {t for t, _ in runs} if all((t, m) in runs for m in methods))
-    finals = {(t, m): np.array([final_return(s) for _, s in sorted(runs[t, m].items())]) for t in tasks for m in methods}
+    finals = {(t, m): np.array([final_return(s) for _, s in sorted(runs[t, m].items())])
+              for t in tasks for m in methods}
     scores = {}
     for t in tasks:
         if t.startswith("dm_control/"):  # DeepMind Control returns lie in [0, 1000]

@@ -188,7 +188,7 @@ class Job:
         return [*script, *experiment, "--exp-name", self.method.exp_name, "--runs-dir", str(out), *flags]
 
     def run_prefix(self):
-        """The start of the folder names of the job's run (its exp_name is the method's label): the unix time follows."""
+        """The start of the folder names of the job's run (exp_name: the method's label); the unix time follows."""
         return f"{self.env_id.replace('/', '-')}__{self.method.label}__{self.seed}__"
 
     def run_folders(self, out):
@@ -246,8 +246,10 @@ def resolve(script, tokens):
                 runs = module.sweep_runs(args)
                 args = runs[0] if len(runs) == 1 else dataclasses.replace(args, ent_coef=None)
     except SystemExit as e:
-        text = e.code if isinstance(e.code, str) else re.sub(r"[─│╭╮╰╯]+| -{3,}|For full helptext.*", " ", said.getvalue(), flags=re.S)
-        sys.exit(f"error: {script} refuses the flags {' '.join(tokens)}: {' '.join(text.split()).removeprefix('error: ')}")
+        text = e.code if isinstance(e.code, str) else re.sub(r"[─│╭╮╰╯]+| -{3,}|For full helptext.*", " ",
+                                                             said.getvalue(), flags=re.S)  # tyro's box, unboxed
+        reason = " ".join(text.split()).removeprefix("error: ")
+        sys.exit(f"error: {script} refuses the flags {' '.join(tokens)}: {reason}")
     return plain(vars(args))
 
 
