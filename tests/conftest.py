@@ -10,6 +10,40 @@ import pytest
 
 from benchmarks.common import ONE_RUN, ROOT, SCRIPTS, read_scalars, run_dirs
 
+# The suite's longest tests, with their time in seconds on CI's idle 2-core machine (estimates from --durations,
+# docs/tests.md). `pytest -n 2` (xdist's load scheduling) hands worker k the consecutive items [k c, (k + 1) c) first,
+# c = len(items) // workers // 4, then more from the front of the rest as each runs low. So they go first, spread
+# longest first over the workers (each to the one with the least so far) at the head of each one's first items,
+# rather than two of them on one worker at the end; the files of quick tests go last, so that the run ends on them.
+SLOW = {
+    "tests/test_learning.py::test_rpo_learns_pendulum_where_ppo_does_not[rpo_continuous.py]": 300,
+    "tests/test_learning.py::test_rpo_learns_pendulum_where_ppo_does_not[ppo_continuous.py]": 300,
+    "tests/test_batched.py::test_rpo_learns_cartpole_on_the_cpu": 150,
+}
+QUICK_LAST = ("test_shared_blocks.py", "test_docs.py", "test_defaults.py", "test_gae.py", "test_agent.py",
+              "test_dm_control.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    workers = max(1, int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")))
+    slow = sorted((item for item in items if item.nodeid in SLOW), key=lambda item: -SLOW[item.nodeid])
+    rest = [item for item in items if item.nodeid not in SLOW and item.path.name not in QUICK_LAST]
+    rest += [item for item in items if item.nodeid not in SLOW and item.path.name in QUICK_LAST]
+    heads, loads = [[] for _ in range(workers)], [0] * workers
+    for item in slow:
+        k = loads.index(min(loads))
+        heads[k].append(item)
+        loads[k] += SLOW[item.nodeid]
+    chunk = max(len(items) // workers // 4, 2)
+    ordered = []
+    for k, head in enumerate(heads):
+        ordered += head
+        if k < workers - 1:  # fill worker k's first items up to the next worker's head
+            fill = max(chunk - len(head), 0)
+            ordered, rest = ordered + rest[:fill], rest[fill:]
+    items[:] = ordered + rest
+
+
 # a small but complete configuration: a few iterations of every part of the loop, eager, as compiling would take
 # longer than these runs (the default, compiled path has tests of its own: test_compile.py)
 SMALL = ["--num-steps", "128", "--num-minibatches", "4", "--update-epochs", "2", "--no-compile"]
