@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import SMALL, load_script, metrics, read_scalars, run_dirs, run_script, train
+from conftest import SMALL, load_script, metrics, read_scalars, run_dirs, run_here, run_script, train, train_here
+from test_cli import run_entry_point
 
 PENDULUM = ["--env-id", "Pendulum-v1", "--total-timesteps", "512", *SMALL]
 
@@ -21,11 +22,10 @@ def ppo_run(tmp_path_factory):
     ("rad_drac_ppo.py", ["--method", "rad", "--aug-low", "1", "--aug-high", "1", "--drac-coef", "0"]),
     ("rad_drac_ppo.py", ["--method", "drac", "--aug-low", "1", "--aug-high", "1", "--drac-coef", "0"]),
 ])
-def test_neutral_setting_is_ppo(script, flags, ppo_run, tmp_path):
-    result = run_script(script, *PENDULUM, *flags, cwd=tmp_path)
-    assert result.returncode == 0, result.stderr[-2000:]
-    (run_dir,) = run_dirs(tmp_path / "runs")
-    assert metrics(read_scalars(run_dir), ppo_run) == metrics(ppo_run)
+def test_neutral_setting_is_ppo(script, flags, ppo_run, tmp_path, monkeypatch):
+    """The variant's command line in this process (run_here), against ppo_continuous.py's run as a process."""
+    scalars = run_here(script, *PENDULUM, *flags, cwd=tmp_path, monkeypatch=monkeypatch)
+    assert metrics(scalars, ppo_run) == metrics(ppo_run)
 
 
 def test_annealing_schedule():
@@ -36,7 +36,7 @@ def test_annealing_schedule():
 
 
 def test_annealed_run_logs_its_alpha(tmp_path):
-    scalars = train("rpo_anneal.py", tmp_path, "--env-id", "Pendulum-v1", "--total-timesteps", "640", *SMALL)
+    scalars = train_here("rpo_anneal.py", tmp_path, total_timesteps=640)
     trace = [value for _, value in scalars["charts/rpo_alpha"]]
     assert trace == pytest.approx([0.5, 0.375, 0.25, 0.125, 0.0])
 
@@ -80,8 +80,8 @@ def test_drac_losses():
 
 
 @pytest.mark.parametrize("method", ["rad", "drac"])
-def test_augmented_runs(method, tmp_path):
-    scalars = train("rad_drac_ppo.py", tmp_path, *PENDULUM, "--method", method)
+def test_augmented_runs(method, tmp_path, monkeypatch):
+    scalars = run_here("rad_drac_ppo.py", *PENDULUM, "--method", method, cwd=tmp_path, monkeypatch=monkeypatch)
     assert "charts/episodic_return" in scalars
     assert ("losses/drac_policy" in scalars) == (method == "drac") == ("losses/drac_value" in scalars)
 
@@ -115,8 +115,10 @@ def test_sweep_goes_on_after_a_failure(tmp_path):
     ("rad_drac_ppo.py", ["--drac-coef", "-1"], "--drac-coef must be >= 0"),
     ("rad_drac_ppo.py", ["--method", "curl"], "unknown --method"),
 ])
-def test_bad_variant_flags(script, flags, expected, tmp_path):
-    result = run_script(script, "--env-id", "Pendulum-v1", *flags, cwd=tmp_path)
+def test_bad_variant_flags(script, flags, expected, tmp_path, monkeypatch, capfd):
+    """Through the script's entry point in this process (test_cli.run_entry_point: what a process would print)."""
+    result = run_entry_point(script, "--env-id", "Pendulum-v1", *flags, cwd=tmp_path, monkeypatch=monkeypatch,
+                             capfd=capfd)
     assert result.returncode != 0 and "Traceback" not in result.stderr
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error:") and expected in lines[0], result.stderr
