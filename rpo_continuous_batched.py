@@ -1,16 +1,16 @@
 """RPO on batched simulators: IsaacGym's Cartpole and BallBalance (paper, figure 8) as thousands of MuJoCo worlds.
 
 A single-file script in CleanRL's style, after CleanRL's `ppo_continuous_action_isaacgym.py` (whose settings are
-the defaults here, as `../shared/specs/isaacgym-tasks.md` records them) with RPO's perturbation (`rpo_alpha` 0.5);
-`--rpo-alpha 0` is PPO. It differs from `rpo_continuous.py` in the environments, the rollout and what hangs on
-them (checkpoints and evaluation without normalization statistics): the worlds are stepped together by `mujoco_warp`
-on the GPU (--cuda, when there is one) or by MuJoCo's C step on the CPU (`--engine`), and their observations,
-rewards, resets and episode statistics stay torch tensors on that device; the Agent, the loss, GAE and the update
-step are the other scripts' own. The tasks keep IsaacGym's conventions: actions are clamped to [-1, 1] by
-the task, a world that ends returns its terminal observation and is reset on the next step, and timeouts count as
-terminations (neither reference trainer bootstraps them). No observation or reward normalization (CleanRL's).
-On a GPU it needs `pip install ".[batched]"` (mujoco-warp, which brings warp-lang); `--cuda` is written for GPUs
-but has only been run on the CPU.
+the defaults here) with RPO's perturbation (`rpo_alpha` 0.5); `--rpo-alpha 0` is PPO. The tasks are rebuilt from
+IsaacGymEnvs' sources as the task spec in docs/batched.md records them ("the spec" below). It differs from
+`rpo_continuous.py` in the environments, the rollout and what hangs on them (checkpoints and evaluation without
+normalization statistics): the worlds are stepped together by `mujoco_warp` on the GPU (--cuda, when there is one)
+or by MuJoCo's C step on the CPU (`--engine`), and their observations, rewards, resets and episode statistics stay
+torch tensors on that device; the Agent, the loss, GAE and the update step are the other scripts' own. The tasks
+keep IsaacGym's conventions: actions are clamped to [-1, 1] by the task, a world that ends returns its terminal
+observation and is reset on the next step, and timeouts count as terminations (neither reference trainer
+bootstraps them). No observation or reward normalization (CleanRL's). On a GPU it needs `pip install ".[batched]"`
+(mujoco-warp, which brings warp-lang); `--cuda` is written for GPUs but has only been run on the CPU.
 
 Logged losses (`losses/*`) are means over every minibatch of the iteration. `charts/episodic_return` and
 `charts/episodic_length` are, at each rollout step where episodes ended, their mean over those episodes.
@@ -19,6 +19,7 @@ Logged losses (`losses/*`) are means over every minibatch of the iteration. `cha
 import contextlib
 import dataclasses
 import importlib.util
+import json
 import math
 import os
 import random
@@ -44,6 +45,8 @@ DISTRIBUTIONS = {"normal": Normal, "laplace": Laplace, "gumbel": Gumbel}
 @dataclass
 class Args:
     # Algorithm specific arguments (CleanRL's ppo_continuous_action_isaacgym; the paper's figure 8: 100M steps)
+    rpo_alpha: float = 0.5  # RPO: the mean is shifted by z ~ U(-rpo_alpha, rpo_alpha) in the update; 0 is PPO
+    dist: str = "normal"  # the action distribution: normal, laplace or gumbel
     env_id: str = "Cartpole"  # the task: Cartpole or BallBalance (IsaacGym's)
     total_timesteps: int = 100000000  # total timesteps of the experiments
     learning_rate: float = 0.0026  # the learning rate of the optimizer
@@ -61,8 +64,6 @@ class Args:
     vf_coef: float = 2.0  # coefficient of the value function
     max_grad_norm: float = 1.0  # the maximum norm for the gradient clipping
     target_kl: Optional[float] = None  # the target KL divergence threshold
-    rpo_alpha: float = 0.5  # RPO: the mean is shifted by z ~ U(-rpo_alpha, rpo_alpha) in the update; 0 is PPO
-    dist: str = "normal"  # the action distribution: normal, laplace or gumbel
     hidden: int = 256  # the width of the actor's and critic's two hidden layers (CleanRL's IsaacGym networks)
 
     # Experiment, logging and long runs
@@ -78,6 +79,7 @@ class Args:
     runs_dir: str = "runs"  # the folder of the run folders `<env>__<exp_name>__<seed>__<unix time>`
     checkpoint_every: int = 10  # write `checkpoint.pt` every this many iterations (0: only at start, end and signal)
     resume: Optional[str] = None  # continue the run of this checkpoint or run folder (experiment flags may not change)
+    stop_after: Optional[int] = None  # stop after the iteration that reaches this step, on --total-timesteps' schedule
     save_model: bool = False  # save the agent and args in the run folder's `model.pt`
     eval_episodes: Optional[int] = None  # episodes of the mean action evaluated at the end (10 with --save-model)
     eval_model: Optional[str] = None  # evaluate this saved `model.pt` for --eval-episodes (default 10) and exit
@@ -123,7 +125,7 @@ class BatchedTask:
             self.worlds = [mujoco.MjData(model) for _ in range(num_envs)]
             self.qpos = torch.tensor(model.qpos0, dtype=torch.float32).repeat(num_envs, 1)
             self.qvel, self.qacc = torch.zeros(num_envs, model.nv), torch.zeros(num_envs, model.nv)
-            self.ctrl, self.xmat = torch.zeros(num_envs, model.nu), torch.zeros(num_envs, model.nbody, 3, 3)
+            self.ctrl, self.xquat = torch.zeros(num_envs, model.nu), torch.zeros(num_envs, model.nbody, 4)
         else:
             import warp
 
@@ -134,10 +136,14 @@ class BatchedTask:
             self.warp_device = "cpu" if self.device.type == "cpu" else f"cuda:{self.device.index or 0}"
             with warp.ScopedDevice(self.warp_device):
                 self.model = mujoco_warp.put_model(model)
+                # mujoco_warp >= 4.1 prints two lines whenever a world's line search ends at ls_iterations (a few times
+                # a minute in BallBalance); MuJoCo's C step stops there silently, and so does this one
+                self.model.opt.warn_overflow &= ~mujoco_warp.OverflowType.LS_ITERATIONS
                 self.data = mujoco_warp.put_data(model, mujoco.MjData(model), nworld=num_envs,
                                                  nconmax=self.nconmax, njmax=self.njmax)
-            self.qpos, self.qvel, self.qacc, self.ctrl, self.xmat = (  # views, no copies
-                warp.to_torch(getattr(self.data, name)) for name in ("qpos", "qvel", "qacc", "ctrl", "xmat"))
+            # views, no copies; the bodies' poses as quaternions: mujoco_warp >= 4.1's Data has no xmat
+            self.qpos, self.qvel, self.qacc, self.ctrl, self.xquat = (
+                warp.to_torch(getattr(self.data, name)) for name in ("qpos", "qvel", "qacc", "ctrl", "xquat"))
             # on a GPU, warp's kernels go on torch's current stream (of now), ordered with the torch writes before
             # and the reads after; warp's handle of it is made once
             self.stream = warp.stream_from_torch(self.device) if self.device.type == "cuda" else None
@@ -153,7 +159,8 @@ class BatchedTask:
 
     def simulate(self):
         if self.engine == "mujoco":
-            qpos, qvel, qacc, ctrl, xmat = (t.numpy() for t in (self.qpos, self.qvel, self.qacc, self.ctrl, self.xmat))
+            qpos, qvel, qacc, ctrl, xquat = (t.numpy() for t in
+                                             (self.qpos, self.qvel, self.qacc, self.ctrl, self.xquat))
             for i, data in enumerate(self.worlds):
                 data.qpos[:], data.qvel[:], data.ctrl[:] = qpos[i], qvel[i], ctrl[i]
                 for _ in range(self.substeps):
@@ -162,7 +169,7 @@ class BatchedTask:
                     warned = [mujoco.mjtWarning(w).name for w in BAD_STATE if data.warning[w].number]
                     raise FloatingPointError(f"world {i} diverged (MuJoCo's {', '.join(warned)}): its state is not "
                                              "finite or too large for the solver")
-                qpos[i], qvel[i], qacc[i], xmat[i] = data.qpos, data.qvel, data.qacc, data.xmat.reshape(-1, 3, 3)
+                qpos[i], qvel[i], qacc[i], xquat[i] = data.qpos, data.qvel, data.qacc, data.xquat
             return
         stream = self.warp.ScopedStream(self.stream) if self.stream is not None else contextlib.nullcontext()
         with self.warp.ScopedDevice(self.warp_device), stream:
@@ -319,7 +326,7 @@ class BallBalance(BatchedTask):
             self.mj_model.body_inertia[tray], dtype=torch.float32, device=self.device)
         self.gravity = torch.tensor(self.mj_model.opt.gravity, dtype=torch.float32, device=self.device)
         self.sensors, self.timestep = self.sensors.to(self.device), float(self.mj_model.opt.timestep)
-        self.tray_xmat = self.xmat[:, tray]  # a view: the pose of the last substep's start
+        self.tray_xquat = self.xquat[:, tray]  # a view: the pose of the last substep's start
         # the state a reset writes: the tray level at rest, every joint at 0; the ball's columns are drawn each step
         self.reset_qpos = torch.tensor(self.mj_model.qpos0, dtype=self.qpos.dtype, device=self.device).repeat(
             num_envs, 1)
@@ -355,7 +362,7 @@ class BallBalance(BatchedTask):
         last substep in the state the solver saw at its start (its pose from the kinematics, its velocity v+ - h a;
         the discrete integrator's qacc is (v+ - v) / h): F = m (a - g), tau = I alpha + w x I w about its centre
         (whose principal axes are the tray's), then each sensor's torque about its own point."""
-        rotation = self.tray_xmat.float()  # world from tray axes
+        rotation = self.tray_rotation()
         world_force = self.tray_mass * (self.qacc[:, :3].float() - self.gravity)
         force = torch.einsum("nji,nj->ni", rotation, world_force)  # into tray axes
         alpha = self.qacc[:, 3:6].float()  # a free joint's angular velocity and acceleration are in body axes
@@ -363,6 +370,14 @@ class BallBalance(BatchedTask):
         torque = self.tray_inertia * alpha + torch.cross(omega, self.tray_inertia * omega, dim=1)
         torques = [torque + torch.cross(-s.expand_as(force), force, dim=1) for s in self.sensors]
         return torch.cat([force, *torques], 1)
+
+    def tray_rotation(self):
+        """World from tray axes at the last substep's start, from its quaternion (w, x, y, z): every mujoco_warp has
+        xquat (>= 4.1 has no xmat), and both engines compute the matrix alike here."""
+        w, x, y, z = self.tray_xquat.float().unbind(1)
+        return torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+                            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+                            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], 1).view(-1, 3, 3)
 
 
 TASKS = {"Cartpole": Cartpole, "BallBalance": BallBalance}
@@ -514,7 +529,7 @@ def train(args):
     """One training run of `args` (checked by `check_args`), or the rest of the run of `args.resume`;
     returns its run folder's name."""
     run = Run(args)  # the run's folder; on a resume, the checkpoint's
-    if run.finished:
+    if run.done:  # finished, or at its --stop-after already
         return run.name
 
     # TRY NOT TO MODIFY: seeding
@@ -561,7 +576,7 @@ def train(args):
     global_step = start_step = run.global_step
     start_time, recent_returns = time.time(), deque(maxlen=10)
     try:
-        for iteration in range(run.start_iteration, args.num_iterations + 1):
+        for iteration in range(run.start_iteration, run.last_iteration + 1):  # --stop-after may end it early
             iteration_start_step = global_step
             # Annealing the rate if instructed to do so.
             frac = 1.0 - (iteration - 1.0) / args.num_iterations
@@ -640,14 +655,14 @@ def train(args):
 
             state = snapshot()
             periodic = args.checkpoint_every and iteration % args.checkpoint_every == 0
-            if stop or periodic or iteration == args.num_iterations:
+            if stop or periodic or iteration == run.last_iteration:
                 run.save(iteration, global_step, state, lr_now)
             run.report_progress(iteration, global_step, sps, recent_returns)
             if stop:
                 break
 
         if not stop:  # the run's end; a signal here leaves it unfinished, and --resume does the end again
-            run.finish(global_step, state, lr_now)
+            run.finish(global_step, state, lr_now, recent_returns)
     finally:  # what was logged stays on disk, whatever ended the run
         run.close()
     if stop:
@@ -660,9 +675,12 @@ def train(args):
 # --resume's merging, the run folder with its checkpoints, signals and logs, evaluation), and last the entry point.
 # ======================================================================================================================
 EXIT_INTERRUPTED = 75  # the exit status of a run stopped by SIGTERM/SIGINT after its checkpoint (EX_TEMPFAIL)
+# the closing line's statistic
+RECENT_RETURNS = "the mean of the last {} logged returns (each a step's mean over the episodes that ended there)"
 # the flags --resume lets change: they do not change the experiment
 RESUMABLE_CHANGES = {"cuda", "engine", "track", "wandb_project_name", "wandb_entity", "capture_video", "compile",
-                     "runs_dir", "checkpoint_every", "resume", "save_model", "eval_episodes", "eval_model"}
+                     "runs_dir", "checkpoint_every", "resume", "stop_after", "save_model", "eval_episodes",
+                     "eval_model"}
 # what torch.load(weights_only=True) may build beyond tensors and plain values: numpy's arrays, scalars and dtypes
 # (checkpoints and models hold nothing else; a file that asks for more is refused, its code never run)
 NUMPY_GLOBALS = [np.ndarray, np.dtype, np.ndarray.__reduce__(np.zeros(1))[0], np.float64(0).__reduce__()[0],
@@ -700,6 +718,9 @@ def check_args(args):
     for name in ("num_envs", "num_steps", "num_minibatches", "update_epochs", "total_timesteps", "hidden"):
         if getattr(args, name) < 1:
             sys.exit(f"error: --{name.replace('_', '-')} must be >= 1 (got {getattr(args, name)})")
+    if args.stop_after is not None and args.stop_after < 1:
+        sys.exit(f"error: --stop-after must be >= 1 (got {args.stop_after}); it stops the run after the iteration "
+                 "that reaches that step, on the schedule of --total-timesteps")
     args.batch_size = args.num_envs * args.num_steps
     if args.batch_size % args.num_minibatches:
         sys.exit(f"error: --num-minibatches {args.num_minibatches} does not divide the batch of {args.batch_size} "
@@ -719,8 +740,8 @@ def parse_args():
     if args.resume or args.eval_model:
         saved = load_file(checkpoint_file(args.resume) if args.resume else args.eval_model)["args"]
         names = {f.name for f in dataclasses.fields(Args)}
-        defaults = Args(**{**{k: v for k, v in saved.items() if k in names},
-                           "resume": args.resume, "eval_model": args.eval_model})
+        defaults = Args(**{**{k: v for k, v in saved.items() if k in names},  # but for these, of this command only:
+                           "resume": args.resume, "eval_model": args.eval_model, "stop_after": args.stop_after})
         args = tyro.cli(Args, default=defaults)
         experiment = sorted(names - RESUMABLE_CHANGES) if args.resume else []
         changed = [n for n in experiment if getattr(args, n) != getattr(defaults, n)]
@@ -799,6 +820,15 @@ class Run:
                                                                             args.num_iterations)
         if self.finished:
             print(f"run {self.dir} is finished (global step {self.global_step}): nothing to resume", flush=True)
+        # --stop-after: this piece of the schedule ends after last_iteration; a later --resume goes on from there
+        self.last_iteration = args.num_iterations if args.stop_after is None else min(
+            args.num_iterations, -(-args.stop_after // args.batch_size))
+        self.done = self.finished or self.last_iteration < min(self.start_iteration, args.num_iterations)
+        if self.done and not self.finished:
+            print(f"run {self.dir} is at global step {self.global_step}, --stop-after {args.stop_after}: nothing "
+                  "to do; a larger --stop-after, or none, goes on", flush=True)
+        if self.checkpoint is not None:  # the checkpoint's, should a kill have come between the two writes
+            self.write_status(self.last_checkpoint, self.global_step, self.finished)
 
     def open_writer(self):
         """The TensorBoard writer (wandb mirrors it with --track), or a one-line exit. On a resume, TensorBoard's
@@ -839,12 +869,7 @@ class Run:
         self.agent, self.adam, self.start_time = agent, adam, time.time()
         if self.checkpoint is None:
             self.save(0, 0, state, lr)
-        if sys.stderr.isatty():  # without tqdm, or not on a terminal: report_progress prints lines
-            with contextlib.suppress(ImportError):
-                from tqdm import tqdm
-
-                self.bar = tqdm(total=self.args.num_iterations * self.args.batch_size, initial=self.global_step,
-                                unit="step", unit_scale=True, dynamic_ncols=True)
+        self.use_bar = sys.stderr.isatty()  # tqdm's bar on a terminal; without tqdm, or elsewhere, lines
 
     def save(self, iteration, global_step, state, lr, finished=False):
         """checkpoint.pt: the state after `iteration`, `state` the `snapshot` of when the agent last changed."""
@@ -853,6 +878,7 @@ class Run:
                              "finished": finished, "learning_rate": lr, "rpo_alpha": self.agent.rpo_alpha,
                              "agent": self.agent.state_dict(), "adam": self.adam, **state}, self.checkpoint_path)
             self.last_checkpoint = iteration
+            self.write_status(iteration, global_step, finished)
         except Exception as e:
             if self.last_checkpoint is None:  # a full disk, say: before any training
                 sys.exit(f"error: cannot write the checkpoint {self.checkpoint_path} ({e}); free space or pick "
@@ -860,9 +886,29 @@ class Run:
             print(f"warning: checkpoint of iteration {iteration} not written ({type(e).__name__}: {e}); training "
                   f"goes on, the last one written is of iteration {self.last_checkpoint}", file=sys.stderr, flush=True)
 
+    def write_status(self, iteration, global_step, finished):
+        """status.json beside the checkpoint: how far the run has got and its resolved Args, readable without torch
+        (a run killed outright still says "running", at its last checkpoint)."""
+        args, path = self.args, os.path.join(self.dir, "status.json")
+        state = ("finished" if finished else "interrupted" if self.stop else "stopped_early"
+                 if self.last_iteration <= iteration < args.num_iterations else "running")
+        status = {"state": state, "global_step": global_step, "iteration": iteration, "num_iterations":
+                  args.num_iterations, "total_timesteps": args.total_timesteps, "stop_after": args.stop_after,
+                  "args": vars(args)}
+        with open(f"{path}.tmp", "w") as f:
+            json.dump(status, f, indent=1, default=str)
+        os.replace(f"{path}.tmp", path)
+
     def report_progress(self, iteration, global_step, sps, recent_returns):
         """The bar's step, steps/s and recent return; without a bar, a line every 10 iterations and at the end."""
-        recent, n = f"{np.mean(recent_returns):.1f}" if recent_returns else "-", self.args.num_iterations
+        recent, n = f"{np.mean(recent_returns):.1f}" if recent_returns else "-", self.last_iteration
+        if self.bar is None and self.use_bar:  # after the first iteration: the lines of its start stand above the bar
+            with contextlib.suppress(ImportError):
+                from tqdm import tqdm
+
+                self.bar = tqdm(total=n * self.args.batch_size, initial=self.global_step, unit="step",
+                                unit_scale=True, dynamic_ncols=True)
+            self.use_bar = self.bar is not None
         if self.bar is not None:
             self.bar.update(global_step - self.bar.n)
             self.bar.set_postfix_str(f"SPS={sps} return={recent}", refresh=False)
@@ -871,10 +917,20 @@ class Run:
             print(f"iteration {iteration}/{n} global_step={global_step} SPS={sps} return(last 10)={recent} "
                   f"left={left / 60:.1f} min", flush=True)
 
-    def finish(self, global_step, state, lr):
-        """The run's end: model.pt with --save-model, the evaluation, a checkpoint that says "finished". A signal
-        stops the evaluation, and then neither it nor "finished" is written: --resume does the end again."""
+    def finish(self, global_step, state, lr, recent_returns):
+        """The run's end: model.pt with --save-model, the evaluation, a checkpoint that says "finished", and a closing
+        line. A signal stops the evaluation, and then neither it nor "finished" is written: --resume does the end
+        again. A run that --stop-after ends short of its schedule only says where it stopped and how to go on."""
         args, agent = self.args, self.agent
+        if self.bar is not None:
+            self.bar.close()  # the closing line below the bar
+        logs = f"curves: tensorboard --logdir {os.path.dirname(self.dir) or '.'}"
+        recent = (f"{RECENT_RETURNS.format(len(recent_returns))} {np.mean(recent_returns):.2f}" if recent_returns
+                  else "no episode ended")
+        if self.last_iteration < args.num_iterations:
+            print(f"stopped at step {global_step} of {args.total_timesteps} (--stop-after {args.stop_after}), "
+                  f"{recent}: {self.dir}; go on with --resume {self.dir}; {logs}", flush=True)
+            return
         episodes = args.eval_episodes if args.eval_episodes is not None else 10 * args.save_model
         if args.save_model:
             save_atomically({"args": vars(args), "obs_dim": agent.actor_mean[0].in_features, "action_dim":
@@ -888,6 +944,7 @@ class Run:
                 print(f"eval: mean return {np.mean(returns):.3f} over {episodes} episodes: "
                       f"{' '.join(f'{r:.3f}' for r in returns)}", flush=True)
             self.save(args.num_iterations, global_step, state, lr, finished=True)
+            print(f"finished {self.dir}: {global_step} steps, {recent}; {logs}", flush=True)
 
     def close(self):
         """Close the logs, so that all the run wrote is on disk, then put the signal handlers back."""
