@@ -16,6 +16,7 @@ import torch
 
 from conftest import (ONE_RUN, ROOT, SMALL, load_script, read_scalars, run_dirs, run_script, sigterm_on_step,
                       train_in_process)
+from test_cli import run_entry_point
 
 ITERATIONS = 24
 RUN = ["--env-id", "Pendulum-v1", "--total-timesteps", str(128 * ITERATIONS), *SMALL]  # 128 steps an iteration
@@ -137,10 +138,10 @@ def test_failed_checkpoint_write_is_reported_and_training_goes_on(tmp_path):
     assert [s for s, _ in read_scalars(run_dir)["charts/learning_rate"]][-1] == 128 * 60
 
 
-def test_non_finite_parameters_stop_with_the_last_good_checkpoint(script, tmp_path):
-    # a huge learning rate sends the parameters to inf in the first update
-    result = run_script(script, *ONE_RUN.get(script, []), *RUN, "--learning-rate", "1e38", "--max-grad-norm", "1e38",
-                        cwd=tmp_path)
+def test_non_finite_parameters_stop_with_the_last_good_checkpoint(script, tmp_path, monkeypatch, capfd):
+    # a huge learning rate sends the parameters to inf in the first update; the script's entry point in this process
+    result = run_entry_point(script, *ONE_RUN.get(script, []), *RUN, "--learning-rate", "1e38", "--max-grad-norm",
+                             "1e38", cwd=tmp_path, monkeypatch=monkeypatch, capfd=capfd)
     assert result.returncode != 0
     message = result.stderr.strip().splitlines()[-1 if script != "ppo_entropy_sweep.py" else 0]
     assert re.search(r"non-finite loss or parameters at iteration \d+ .*the last good checkpoint, kept, is .*"
