@@ -33,16 +33,19 @@ def assert_one_line_error(result, expected, tmp_path):
 
 def run_entry_point(script, *flags, cwd, monkeypatch, capfd):
     """The script's command line run in this process, through its entry point as `python script flags` runs it (the
-    file executed as __main__, in cwd), for an exit: what the process would print and exit with. A process adds
-    the interpreter, which prints a SystemExit's message as the one line of stderr and exits 1 (test_bad_input
-    runs ppo_continuous.py's in processes); capfd takes what anything else wrote, C libraries' output too."""
+    file executed as __main__, in cwd): what the process would print and exit with. A process adds the
+    interpreter, which prints a SystemExit's message as the one line of stderr and exits 1 (test_bad_input runs
+    ppo_continuous.py's in processes); capfd takes what anything else wrote, C libraries' output too. Any other
+    exception is raised (a process would print its traceback)."""
     monkeypatch.chdir(cwd)
     monkeypatch.setattr(sys, "argv", [script, *flags])
     capfd.readouterr()
-    with pytest.raises(SystemExit) as stopped:  # any other exception: a traceback
+    try:
         runpy.run_path(str(ROOT / script), run_name="__main__")
+        code = 0
+    except SystemExit as stopped:
+        code = stopped.code
     out, err = capfd.readouterr()
-    code = stopped.value.code
     if isinstance(code, str):
         return SimpleNamespace(returncode=1, stdout=out, stderr=err + code + "\n")
     return SimpleNamespace(returncode=code or 0, stdout=out, stderr=err)

@@ -43,7 +43,7 @@ def wait_for_checkpoint(run_glob, done, timeout=300):
     raise AssertionError("no such checkpoint in time")
 
 
-def test_sigterm_then_resume(script, tmp_path):
+def test_sigterm_then_resume(script, tmp_path, monkeypatch, capfd):
     proc = start(script, tmp_path, "--checkpoint-every", "4")
     deadline = time.time() + 300
     while time.time() < deadline:  # until the run is past its second periodic checkpoint
@@ -76,7 +76,8 @@ def test_sigterm_then_resume(script, tmp_path):
     assert episodes == sorted(set(episodes))  # the stopped session's points after its checkpoint are hidden
     assert checkpoint_of(run_dir)["iteration"] == ITERATIONS
 
-    again = run_script(script, "--resume", str(run_dir), cwd=tmp_path)  # finished: says so, does nothing
+    # finished: says so, does nothing (the entry point in this process)
+    again = run_entry_point(script, "--resume", str(run_dir), cwd=tmp_path, monkeypatch=monkeypatch, capfd=capfd)
     assert again.returncode == 0 and "nothing to resume" in again.stdout
     assert read_scalars(run_dir) == scalars
 
@@ -308,7 +309,7 @@ def test_resume_restores_everything_before_the_first_reset(script, tmp_path, mon
         module.train(module.parse_args())
 
 
-def test_a_signal_at_the_end_of_a_run_leaves_the_end_to_resume(script, tmp_path):
+def test_a_signal_at_the_end_of_a_run_leaves_the_end_to_resume(script, tmp_path, monkeypatch, capfd):
     """Stopped after its last iteration (here: during the final evaluation), a run is not finished: --resume
     saves the model and evaluates, and only then is the run finished."""
     flags = [*ONE_RUN.get(script, []), *RUN[:2], "--total-timesteps", "256", *SMALL, "--save-model",
@@ -326,7 +327,7 @@ def test_a_signal_at_the_end_of_a_run_leaves_the_end_to_resume(script, tmp_path)
     assert re.search(r"eval: mean return \S+ over 100 episodes", resumed.stdout)
     assert (run_dir / "model.pt").exists() and checkpoint_of(run_dir)["finished"]
     assert [step for step, _ in read_scalars(run_dir)["eval/episodic_return"]] == [256]
-    again = run_script(script, "--resume", str(run_dir), cwd=tmp_path)
+    again = run_entry_point(script, "--resume", str(run_dir), cwd=tmp_path, monkeypatch=monkeypatch, capfd=capfd)
     assert again.returncode == 0 and "nothing to resume" in again.stdout
 
 
