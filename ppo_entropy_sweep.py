@@ -720,8 +720,8 @@ class Run:
         """status.json beside the checkpoint: how far the run has got and its resolved Args, readable without torch
         (a run killed outright still says "running", at its last checkpoint)."""
         args, path = self.args, os.path.join(self.dir, "status.json")
-        state = ("finished" if finished else "interrupted" if self.stop else "stopped_early"
-                 if self.last_iteration <= iteration < args.num_iterations else "running")
+        state = ("finished" if finished else "stopped_early" if self.last_iteration <= iteration < args.num_iterations
+                 else "interrupted" if self.stop else "running")  # a piece whose end a signal reached is whole
         status = {"state": state, "global_step": global_step, "iteration": iteration, "num_iterations":
                   args.num_iterations, "total_timesteps": args.total_timesteps, "stop_after": args.stop_after,
                   "args": vars(args)}
@@ -1002,17 +1002,20 @@ def check_ent_coefs(args):
 
 
 def sweep_runs(args):
-    """entropy sweep: the Args of each coefficient's run, in order, named as one sweep. With --resume: the
-    checkpoint's run, then each coefficient after its own, resuming the newest run of that name beside it that is
-    of this sweep (see `of_this_sweep`; a finished run does nothing), or else starting one."""
+    """entropy sweep: the Args of each coefficient's run, in order, named as one sweep. With --resume (of any of
+    its runs): every coefficient's run, the checkpoint's and, for the others, the newest run of that name beside
+    it that is of this sweep (see `of_this_sweep`; a finished run does nothing), or else a new one."""
     if not args.resume:
         sweep = str(time.time_ns())
         return [dataclasses.replace(args, ent_coef=c, exp_name=f"{args.exp_name}_ent{c:g}", sweep=sweep)
                 for c in args.ent_coefs]
     base = args.exp_name.removesuffix(f"_ent{args.ent_coef:g}")
     runs_dir = os.path.dirname(os.path.dirname(os.path.abspath(checkpoint_file(args.resume))))
-    runs = [args]
-    for c in later_coefs(args):
+    runs = []
+    for c in args.ent_coefs:
+        if c == args.ent_coef:
+            runs.append(args)
+            continue
         name = f"{base}_ent{c:g}"
         run_name = f"{args.env_id.replace('/', '-')}__{name}__{args.seed}__*"
         earlier = sorted(glob.glob(os.path.join(glob.escape(runs_dir), run_name, "checkpoint.pt")))

@@ -789,8 +789,8 @@ class Run:
         """status.json beside the checkpoint: how far the run has got and its resolved Args, readable without torch
         (a run killed outright still says "running", at its last checkpoint)."""
         args, path = self.args, os.path.join(self.dir, "status.json")
-        state = ("finished" if finished else "interrupted" if self.stop else "stopped_early"
-                 if self.last_iteration <= iteration < args.num_iterations else "running")
+        state = ("finished" if finished else "stopped_early" if self.last_iteration <= iteration < args.num_iterations
+                 else "interrupted" if self.stop else "running")  # a piece whose end a signal reached is whole
         status = {"state": state, "global_step": global_step, "iteration": iteration, "num_iterations":
                   args.num_iterations, "total_timesteps": args.total_timesteps, "stop_after": args.stop_after,
                   "args": vars(args)}

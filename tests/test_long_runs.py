@@ -420,39 +420,39 @@ def test_entropy_sweep_resume_runs_the_coefficients_after_the_stopped_one(tmp_pa
     for name, folder in runs.items():
         assert checkpoint_of(folder)["finished"], name
         assert [s for s, _ in read_scalars(folder)["charts/learning_rate"]][-1] == 128 * ITERATIONS, name
-    again = run_script(script, "--resume", str(run_dir), cwd=tmp_path)  # finished, and so is the rest
-    assert again.returncode == 0 and again.stdout.count("nothing to resume") == 2, again.stdout
+    again = run_script(script, "--resume", str(run_dir), cwd=tmp_path)  # finished, and so is the whole sweep
+    assert again.returncode == 0 and again.stdout.count("nothing to resume") == 3, again.stdout
     assert len(run_dirs(tmp_path / "runs")) == 3
 
 
 def test_entropy_sweep_resume_continues_only_its_own_runs(tmp_path):
-    """Another sweep's runs may lie in the same folder (here sweep A, 256 steps, beside sweep B, 51,200 steps, whose
-    ent0 run was stopped): --resume of B's run continues a later coefficient's run only if it has B's arguments
-    (ent_coef, exp_name and the resumable flags aside) and started no earlier than the resumed run; else it starts
-    a new one, never A's under B's arguments."""
+    """Another sweep's runs may lie in the same folder, even with the same flags and started later (here sweep A's
+    beside sweep B's, whose ent0 run was stopped): --resume of B's run continues a later coefficient's run only if
+    it carries B's name; else it starts a new one, never A's under B's arguments."""
     module = load_script("ppo_entropy_sweep.py")
     runs = tmp_path / "runs"
 
-    def run_of(coef, started, **fields):  # a checkpoint.pt with a run's Args, in a folder named as the script names it
+    def run_of(coef, started, sweep, **fields):  # a checkpoint.pt with a run's Args, in a folder named as by the script
         args = module.check_args(module.Args(**{"env_id": "Pendulum-v1", "ent_coefs": (0.0, 0.01, 0.05),
                                                 "total_timesteps": 51_200, "num_steps": 128, "runs_dir": str(runs),
                                                 **fields}))
-        args = dataclasses.replace(args, ent_coef=coef, exp_name=f"ppo_entropy_sweep_ent{coef:g}")
+        args = dataclasses.replace(args, ent_coef=coef, exp_name=f"ppo_entropy_sweep_ent{coef:g}", sweep=sweep)
         folder = runs / f"Pendulum-v1__ppo_entropy_sweep_ent{coef:g}__1__{started}"
         folder.mkdir(parents=True)
         module.save_atomically({"args": vars(args)}, str(folder / "checkpoint.pt"))
         return args, folder / "checkpoint.pt"
 
-    run_of(0.01, 900, total_timesteps=256)  # sweep A's, older
-    run_of(0.05, 1100, total_timesteps=256)  # another sweep's, newer, with another budget
-    run_of(0.05, 1101, learning_rate=1e-3)  # newer, another learning rate
-    run_of(0.01, 999)  # B's arguments, but older than the resumed run: not of this sweep
-    stopped, checkpoint = run_of(0.0, 1000)
+    run_of(0.01, 900, "A")  # sweep A's, older
+    run_of(0.01, 1100, "A")  # sweep A's, the same flags, newer: the rule "same flags, started later" matched it
+    run_of(0.05, 1101, "")  # a run from before runs were named
+    stopped, checkpoint = run_of(0.0, 1000, "B")
     resumed = dataclasses.replace(stopped, resume=str(checkpoint.parent))
-    assert [(r.ent_coef, r.resume) for r in module.sweep_runs(resumed)] == [
-        (0.0, str(checkpoint.parent)), (0.01, None), (0.05, None)]
-    _, own = run_of(0.01, 1200, checkpoint_every=3, compile=False)  # B's own, with flags --resume may change
+    assert [(r.ent_coef, r.resume, r.sweep) for r in module.sweep_runs(resumed)] == [
+        (0.0, str(checkpoint.parent), "B"), (0.01, None, "B"), (0.05, None, "B")]
+    _, own = run_of(0.01, 1200, "B", checkpoint_every=3, compile=False)  # B's own, with flags --resume may change
     assert [(r.ent_coef, r.resume) for r in module.sweep_runs(resumed)][1:] == [(0.01, str(own)), (0.05, None)]
+    fresh = module.sweep_runs(dataclasses.replace(stopped, resume=None, sweep=""))  # a new sweep names its runs alike
+    assert len({r.sweep for r in fresh}) == 1 and fresh[0].sweep not in ("", "A", "B")
 
 
 def test_cpu_runs_never_touch_cuda(tmp_path, monkeypatch):

@@ -77,13 +77,14 @@ def test_two_pieces_are_the_run_straight_through(script, tmp_path):
 
 
 def test_a_larger_stop_after_extends_and_every_coefficient_of_the_entropy_sweep_stops(tmp_path):
+    """Each coefficient's run stops at --stop-after; the resume of any of them extends the whole sweep."""
     flags = ["--ent-coefs", "0.0", "0.01"]
     first = run_of("ppo_entropy_sweep.py", tmp_path, *flags, "--stop-after", "200")
     runs = run_dirs(tmp_path / "runs")
     assert len(runs) == 2 and first.stdout.count("stopped at step 256 of 1024") == 2
     assert [status_of(r)["global_step"] for r in runs] == [256, 256]
-    first_run = min(runs, key=lambda r: status_of(r)["args"]["ent_coef"])
-    second = run_script("ppo_entropy_sweep.py", *flags, "--resume", str(first_run), "--stop-after", "600", cwd=tmp_path)
+    last_run = max(runs, key=lambda r: status_of(r)["args"]["ent_coef"])  # any run's resume goes on with the sweep
+    second = run_script("ppo_entropy_sweep.py", *flags, "--resume", str(last_run), "--stop-after", "600", cwd=tmp_path)
     assert second.returncode == 0, second.stderr[-3000:]
     assert run_dirs(tmp_path / "runs") == runs  # the same two runs, each extended
     assert [(status_of(r)["state"], status_of(r)["global_step"]) for r in runs] == [("stopped_early", 640)] * 2
@@ -95,3 +96,46 @@ def test_stop_after_must_be_positive(tmp_path):
     result = run_script("ppo_continuous.py", *GYM_RUN, "--stop-after", "0", cwd=tmp_path)
     assert result.returncode != 0 and result.stderr.strip().startswith("error: --stop-after must be >= 1")
     assert len(result.stderr.strip().splitlines()) == 1
+
+
+def test_where_a_piece_ends(tmp_path):
+    """--stop-after on an iteration's last step ends there, past the schedule's end is the whole run, a smaller one on
+    a resume does nothing; a signal that reaches a piece's end leaves it whole; a lost status.json comes back from
+    the checkpoint at the next resume."""
+    run_of("ppo_continuous.py", tmp_path, "--stop-after", "256")
+    (run_dir,) = run_dirs(tmp_path / "runs")
+    assert (status_of(run_dir)["state"], status_of(run_dir)["global_step"]) == ("stopped_early", 256)
+    (run_dir / "status.json").unlink()  # as if killed between the checkpoint's write and its own
+    smaller = run_script("ppo_continuous.py", "--resume", str(run_dir), "--stop-after", "100", cwd=tmp_path)
+    assert smaller.returncode == 0 and "nothing to do" in smaller.stdout
+    assert (status_of(run_dir)["state"], status_of(run_dir)["global_step"]) == ("stopped_early", 256)
+    past = run_script("ppo_continuous.py", "--resume", str(run_dir), "--stop-after", "10000000", cwd=tmp_path)
+    assert past.returncode == 0 and "finished" in past.stdout, past.stderr[-3000:]
+    assert (status_of(run_dir)["state"], status_of(run_dir)["global_step"]) == ("finished", 128 * ITERATIONS)
+    assert [s for s, _ in read_scalars(run_dir)["charts/learning_rate"]] == [128 * i for i in range(1, ITERATIONS + 1)]
+
+
+def test_a_signal_in_a_piece_s_last_update_leaves_the_piece_whole(tmp_path, monkeypatch):
+    """SIGTERM while the piece's last iteration updates: the checkpoint is that iteration's and status.json says
+    stopped_early (so a sweep counts the piece done), not interrupted."""
+    import signal
+
+    from conftest import args_in
+
+    module = load_script("ppo_continuous.py")
+    adam_step, calls = module.adam_step, []
+
+    def signalling_adam_step(*inputs, **kwargs):
+        calls.append(1)
+        if len(calls) == 3 * 4 + 1:  # the 4th iteration's first minibatch (4 minibatches, 1 epoch an iteration)
+            signal.raise_signal(signal.SIGTERM)
+        return adam_step(*inputs, **kwargs)
+
+    monkeypatch.setattr(module, "adam_step", signalling_adam_step)
+    args = args_in(module, tmp_path, total_timesteps=128 * ITERATIONS, num_steps=128, num_minibatches=4,
+                   update_epochs=1, stop_after=STOP)
+    with pytest.raises(SystemExit) as stopped:
+        module.train(args)
+    assert stopped.value.code == module.EXIT_INTERRUPTED
+    (run_dir,) = run_dirs(tmp_path / "runs")
+    assert (status_of(run_dir)["state"], status_of(run_dir)["iteration"]) == ("stopped_early", 4)
