@@ -14,7 +14,8 @@ as the scripts name them, `<env>__<method>__<seed>__<unix time>` (the method is 
   `runs.csv`: each run's final return, final entropy, the step it reached (its last logged step), the
   schedule's total (`--total-timesteps`) and its state (status.json's: finished, stopped_early, ...).
   Runs stopped before their schedule's end (`--stop-after`, or interrupted) are said to be, e.g. "1.0M of
-  8M steps", in the table, the legends and the aggregates: never shown as finished shorter runs;
+  8M steps", in the table, the legends, the coefficient outputs and the aggregates: never shown as finished
+  shorter runs;
 - `coefficients.png`, `coefficients.md`, `coefficients.csv`, when the runs hold a sweep of two or more
   coefficients (`rpo_alpha<a>`, `..._ent<c>`): final return and final entropy against the coefficient on
   a log axis, mean ± sample std over seeds, PPO and RPO at their defaults as dashed lines;
@@ -125,8 +126,8 @@ def short(steps):
 
 
 def stopped_note(progress, task, method):
-    """"1.0M of 8M steps" when a seed of (task, method) stopped before its schedule's end (the least step reached of
-    the largest schedule), else ""."""
+    """"1.0M of 8M steps" when a seed of (task, method) stopped before its schedule's end, else "": the least step
+    any stopped seed reached, of the largest schedule among the stopped seeds (seeds of one job share a schedule)."""
     stopped = [(last, total) for (t, m, _), (last, total, state) in progress.items()
                if (t, m) == (task, method) and total and state != "finished"]
     if not stopped:
@@ -221,7 +222,8 @@ def plot_curves(runs, tag, ylabel, path, smooth, progress=None):
             label = f"{method} ({len(curves)}{'; ' * bool(note)}{note})"
             line, = ax.plot(grid, mean, color=colors[method], label=label, lw=1.5)
             ax.fill_between(grid, mean - std, mean + std, color=colors[method], alpha=0.2, lw=0)
-            shared[method] = (line, max(len(curves), shared.get(method, (None, 0))[1]))
+            _, most, notes = shared.get(method, (None, 0, set()))
+            shared[method] = (line, max(len(curves), most), notes | {note} - {""})
         ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(steps_label))
         ax.set_title(task, fontsize=10)
         ax.set_xlabel("timesteps")
@@ -232,7 +234,8 @@ def plot_curves(runs, tag, ylabel, path, smooth, progress=None):
     for ax in axes.flat[len(tasks):]:
         ax.axis("off")
     if many:
-        fig.legend([line for line, _ in shared.values()], [f"{m} ({n})" for m, (_, n) in shared.items()],
+        fig.legend([line for line, _, _ in shared.values()],  # each task's note: never a shorter finished run
+                   [f"{m} ({n}{'; ' * bool(notes)}{', '.join(sorted(notes))})" for m, (_, n, notes) in shared.items()],
                    loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=8)
     title = "mean over seeds (n) ± one sample std (ddof 1)" + (f", running mean of {smooth}" if smooth > 1 else "")
     if any(stopped_note(progress or {}, t, m) for t, m in runs):
@@ -309,24 +312,26 @@ def coefficient_rows(runs):
     return rows
 
 
-def write_coefficients(rows, out):
+def write_coefficients(rows, out, progress=None):
+    notes = {(r[1], r[2]): stopped_note(progress or {}, r[1], r[2]) for r in rows}
     with open(out / "coefficients.csv", "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(["family", "task", "method", "coefficient", "seeds", "final_return_mean", "final_return_std",
-                         "final_entropy_mean", "final_entropy_std"])
-        writer.writerows([(*r[:5], *(f"{v:.4f}" for v in r[5:])) for r in rows])
+                         "final_entropy_mean", "final_entropy_std", "stopped_early"])
+        writer.writerows([(*r[:5], *(f"{v:.4f}" for v in r[5:]), notes[r[1], r[2]]) for r in rows])
     lines = [f"_{FINAL}; final entropy: the mean of the last {LAST_EPISODES} logged `losses/entropy` values of "
-             "each run, mean ± std over seeds_", "", "| task | method | coefficient | final return | final entropy |",
-             "|---|---|---|---|---|"]
-    lines += [f"| {task} | {method} | {value:g} | {mean_cell(rm, rs, n)} | {mean_cell(em, es, n, 3)} |"
-              for _, task, method, value, n, rm, rs, em, es in rows]
+             f"each run, mean ± std over seeds{f'; {STOPPED}' if any(notes.values()) else ''}_", "",
+             "| task | method | coefficient | final return | final entropy |", "|---|---|---|---|---|"]
+    lines += [f"| {task} | {method} | {value:g} | {mean_cell(rm, rs, n, note=notes[task, method])} | "
+              f"{mean_cell(em, es, n, 3, notes[task, method])} |" for _, task, method, value, n, rm, rs, em, es in rows]
     (out / "coefficients.md").write_text("\n".join(lines) + "\n")
     return "\n".join(lines)
 
 
-def plot_coefficients(runs, rows, path):
+def plot_coefficients(runs, rows, path, progress=None):
     """Final return and final entropy against the coefficient, one row of two panels per sweep and task, on a log
-    axis (symlog, linear below the smallest nonzero coefficient, when 0 is one); PPO and RPO as dashed lines."""
+    axis (symlog, linear below the smallest nonzero coefficient, when 0 is one); PPO and RPO as dashed lines. A point
+    or line of runs stopped early carries its "X of Y steps"."""
     plt = pyplot()
     panels = sorted({(r[0], r[1]) for r in rows})
     fig, axes = plt.subplots(len(panels), 2, figsize=(9, 3.3 * len(panels)), squeeze=False)
@@ -339,9 +344,13 @@ def plot_coefficients(runs, rows, path):
             ax.plot(values, [r[mean_at] for r in mine], color="0.5", lw=1, zorder=1)
             for r in mine:
                 ax.errorbar(r[3], r[mean_at], yerr=r[std_at], fmt="o", color=colors[r[2]], capsize=3, zorder=2)
+                if note := stopped_note(progress or {}, task, r[2]):
+                    ax.annotate(note, (r[3], r[mean_at]), xytext=(4, 4), textcoords="offset points", fontsize=6)
             for baseline in (m for m in ("ppo", RPO) if (task, m) in runs):
                 mean, _, n = mean_std([final(s) for s in runs[task, baseline].values()])
-                ax.axhline(mean, color=colors[baseline], ls="--", lw=1.2, label=f"{baseline} ({n})")
+                note = stopped_note(progress or {}, task, baseline)
+                ax.axhline(mean, color=colors[baseline], ls="--", lw=1.2,
+                           label=f"{baseline} ({n}{'; ' * bool(note)}{note})")
             if (values > 0).all():
                 ax.set_xscale("log")
             else:
@@ -352,7 +361,10 @@ def plot_coefficients(runs, rows, path):
             ax.grid(alpha=0.3)
             if ax.get_legend_handles_labels()[0]:
                 ax.legend(fontsize=7)
-    fig.suptitle("final values against the coefficient: mean over seeds ± one sample std (ddof 1)", fontsize=11)
+    stopped = any(stopped_note(progress or {}, r[1], r[2]) for r in rows) or any(
+        stopped_note(progress or {}, task, m) for _, task in panels for m in ("ppo", RPO))
+    fig.suptitle("final values against the coefficient: mean over seeds ± one sample std (ddof 1)"
+                 + (f";\n{STOPPED}" if stopped else ""), fontsize=11)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -457,8 +469,8 @@ def main(argv=None):
     rows = coefficient_rows(runs)
     if rows:
         print()
-        print(write_coefficients(rows, out))
-        plot_coefficients(runs, rows, out / "coefficients.png")
+        print(write_coefficients(rows, out, progress))
+        plot_coefficients(runs, rows, out / "coefficients.png", progress)
     summary = aggregates(runs, methods, out, args.reps, progress)
     if summary:
         print()

@@ -9,19 +9,19 @@ Each job is one process of a script with CLI flags, exactly as a user runs it by
 `--runs-dir OUT`, then the method's own flags, then whatever follows `--`. Every run lands in OUT
 (default `runs/`), in the layout the scripts write and TensorBoard reads: `tensorboard --logdir OUT`.
 
-A job is its resolved arguments, and one job has one writer. Jobs keep a log, a marker and a lock in
-`OUT/_jobs/`: the marker records the job's command, pid and host when it starts, and its exit status, wall
-time and how far its run got when it ends; the lock is held by the job's process for its life. A rerun of
-the same sweep skips the jobs whose run is done (finished, or at `--stop-after`), continues the others from
-their checkpoint (`--resume`), starts the rest, and waits for a job another process still writes (a killed
-driver's orphan, or another sweep). Before anything runs, each job's command is resolved with its script's
-own parser and checks, and compared with the arguments its run folders record (status.json): a job whose
-runs are of another experiment (another flag, an edited default in the script) is refused in one line;
-fields that `--resume` may change, `--stop-after` among them, may differ. `--stop-after STEPS` stops every
-run there, on the schedule of `--total-timesteps`; a rerun with a larger value continues them. Failed jobs
-are listed at the end and make the exit status 1. Ctrl-C, SIGTERM or SIGHUP (a closed terminal) stops the
-running jobs with SIGTERM (the scripts then write a checkpoint) and leaves the finished ones as they are;
-exit 130.
+A job is its resolved arguments, and one job has one writer. Jobs keep a log, a marker and a lock in `OUT/_jobs/`:
+the marker records the job's command, pid and host when it starts, and its exit status, wall time and how far its
+run got when it ends; the lock is held by the job's process for its life. A rerun of the same sweep skips the jobs
+whose run is done (finished, or at `--stop-after`; their markers brought up to their runs' status.json), continues
+the others from their checkpoint (`--resume`), starts the rest, and waits for a job another process still writes
+(a killed driver's orphan, or another sweep). Before anything runs, each job's command is resolved with its
+script's own parser and checks, and compared with the arguments its run folders record (status.json): a job whose
+runs are of another experiment (another flag, an edited default in the script) is refused in one line; fields that
+`--resume` may change, `--stop-after` among them, may differ. `--stop-after STEPS` stops every run there, on the
+schedule of `--total-timesteps`; a rerun with a larger value continues them. Failed jobs are listed at the end and
+make the exit status 1. Ctrl-C, SIGTERM or SIGHUP (a closed terminal) stops the running jobs with SIGTERM (the
+scripts then write a checkpoint) and leaves the finished ones as they are; exit 130 (on Ray too: the driver's
+handlers are put back after ray.init replaces them).
 
 Backends: `local` (default) runs `--workers` jobs at once; `ray` submits the same commands as Ray
 tasks of one CPU each to the cluster at `--ray-address` (or `RAY_ADDRESS`), or to a local Ray
@@ -179,7 +179,7 @@ class Job:
     def command(self, out, resume=None, method_last=False):
         script = [sys.executable, str(ROOT / self.method.script)]
         experiment = ["--env-id", self.env_id, "--seed", str(self.seed), "--total-timesteps", str(self.total_timesteps)]
-        experiment += ["--stop-after", str(self.stop_after)] if self.stop_after else []
+        experiment += ["--stop-after", str(self.stop_after)] if self.stop_after is not None else []
         flags = [*self.method.flags, *self.extra, *self.method.after]
         if method_last:  # the method's own flags win (check_overrides compares)
             flags = [*self.extra, *self.method.flags, *self.method.after]
@@ -393,6 +393,43 @@ def write_marker(path, marker):
     os.replace(tmp, path)
 
 
+RUN_FIELDS = ("run", "state", "global_step", "total_timesteps")  # a marker's record of how far the run has got
+
+
+def run_record(spec):
+    """How far a job's run has got, as its marker says it: the run folder, its status.json's state, global step and
+    schedule's total, the sweep's target (--stop-after) and whether the run is done for it."""
+    folder = resume_point(spec["out"], spec["prefix"])
+    status = (read_status(folder) if folder else None) or {}
+    return {"run": str(folder) if folder else None, **{k: status.get(k) for k in RUN_FIELDS[1:]},
+            "stop_after": spec["stop_after"], "done": reached(status or None, spec["stop_after"])}
+
+
+def refresh_marker(spec):
+    """Bring the marker of a job a rerun skips as done up to its run's status.json: a driver SIGKILLed while its job
+    ran never recorded the job's end (its marker says {"status": null} and no more), and its orphan may have
+    finished the run since. The exit status nobody saw stays null; `refreshed` says when the record was taken. Nothing
+    is written when the marker already says how far the run got, or while another process holds the job's lock (it
+    records the end itself)."""
+    lock = os.open(spec["lock"], os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return
+        path = Path(spec["marker"])
+        try:
+            marker = json.loads(path.read_text())
+        except (OSError, ValueError):  # no marker (a driver killed before it wrote one): the job's record from now
+            marker = {"status": None, "job": spec["job"]}
+        record = run_record(spec)
+        if all(marker.get(k) == record[k] for k in RUN_FIELDS):
+            return
+        write_marker(path, {**marker, **record, "refreshed": time.strftime("%Y-%m-%d %H:%M:%S")})
+    finally:
+        os.close(lock)
+
+
 def run_job(spec, stop=None):
     """Run one job to its end (or until `stop()` is true: then SIGTERM it), writing its log and its marker (the
     command, pid and host when it starts; its exit status, wall time and how far its run has got when it ends).
@@ -440,14 +477,8 @@ def run_job(spec, stop=None):
                 raise
             finally:
                 wall = time.time() - start
-                folder = resume_point(spec["out"], spec["prefix"])
-                status = (read_status(folder) if folder else None) or {}
-                run = {k: status.get(k) for k in ("state", "global_step", "total_timesteps")}
                 write_marker(marker_path, {"status": proc.returncode, "wall_time": round(wall, 1), **recorded,
-                                           "run": str(folder) if folder else None, **run,
-                                           "stop_after": spec["stop_after"], "done": reached(status or None,
-                                                                                             spec["stop_after"]),
-                                           "ended": time.strftime("%Y-%m-%d %H:%M:%S")})
+                                           **run_record(spec), "ended": time.strftime("%Y-%m-%d %H:%M:%S")})
         return proc.returncode, wall, None
     finally:
         os.close(lock)
@@ -543,10 +574,20 @@ def run_ray(todo, out, address, workers, progress, stopping):
     # the driver's compile cache reaches the jobs on every node: on a shared disk, one compilation a script and shape
     cache = os.environ.get("TORCHINDUCTOR_CACHE_DIR")
     runtime_env = {"env_vars": {"TORCHINDUCTOR_CACHE_DIR": cache}} if cache else None
-    if address:
-        ray.init(address=address, log_to_driver=False, runtime_env=runtime_env)
-    else:  # a local instance, sized like the local backend
-        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, runtime_env=runtime_env)
+    # ray.init replaces the driver's SIGTERM handler (its own exits, or its core worker aborts: no stop, no 130)
+    drivers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+
+    def own_handlers():  # set again even where Python's table still names them: Ray's C++ handlers bypass it
+        for s, handler in drivers.items():
+            signal.signal(s, handler if handler is not None else signal.SIG_DFL)
+
+    try:
+        if address:
+            ray.init(address=address, log_to_driver=False, runtime_env=runtime_env)
+        else:  # a local instance, sized like the local backend
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, runtime_env=runtime_env)
+    finally:
+        own_handlers()
     task = ray.remote(num_cpus=1, max_retries=0)(run_job)
     refs = {task.remote(job.spec(out)): job for job in todo}
     results, retry, said = {}, [], set()
@@ -582,6 +623,7 @@ def run_ray(todo, out, address, workers, progress, stopping):
             except Exception:
                 pass
         ray.shutdown()
+        own_handlers()  # as they were before ray.init; main restores its caller's
     return results
 
 
@@ -626,18 +668,19 @@ def select(args):
             sys.exit(f"error: none of --env-ids is a task of --preset {args.preset}: {' '.join(tasks)}")
     if not methods or not env_ids:
         sys.exit("error: name what to run: --scripts (or --methods) and --env-ids, or a --preset")
-    for given, what in (([m.label for m in methods], "method"), (env_ids, "task")):
-        twice = sorted({x for x in given if given.count(x) > 1})
-        if twice:  # two jobs of one name would share their runs, marker and lock
-            sys.exit(f"error: {what} {twice[0]} is given twice; one job a name: drop the repeat")
     present = SCRIPTS + [s for s in [BATCHED] if (ROOT / s).exists()]
     missing = sorted({m.script for m in methods if m.script not in present})
     if missing:
         what = f"--preset {args.preset}" if args.preset else "this sweep"
         sys.exit(f"error: {what} needs {', '.join(missing)}, which is not in {ROOT}")
-    if args.seeds < 1 or args.workers < 1 or args.total_timesteps < 1 or (args.stop_after or 1) < 1:
+    if min(args.seeds, args.workers, args.total_timesteps, 1 if args.stop_after is None else args.stop_after) < 1:
         sys.exit("error: --seeds, --workers, --total-timesteps and --stop-after must be >= 1")
-    return one_run_each(methods, args.extra), env_ids
+    methods = one_run_each(methods, args.extra)  # the entropy sweep's coefficients as they resolve: 0 and 0.0 are one
+    for given, what in (([m.label for m in methods], "method"), (env_ids, "task")):
+        twice = sorted({x for x in given if given.count(x) > 1})
+        if twice:  # two jobs of one name would share their runs, marker and lock
+            sys.exit(f"error: {what} {twice[0]} is given twice; one job a name: drop the repeat")
+    return methods, env_ids
 
 
 def main(argv=None):
@@ -659,7 +702,10 @@ def main(argv=None):
     points = {job.name: resume_point(out, job.run_prefix()) for job in jobs}
     todo = [job for job in jobs if not (points[job.name] and reached(progress_of(job, points[job.name]),
                                                                       args.stop_after))]
-    target = f"finished, or at --stop-after {args.stop_after}" if args.stop_after else "finished"
+    for job in jobs:
+        if job not in todo:  # the job records say how far each run has got, a killed driver's too
+            refresh_marker(job.spec(out))
+    target = f"finished, or at --stop-after {args.stop_after}" if args.stop_after is not None else "finished"
     print(f"[sweep] {len(jobs)} jobs, {len(jobs) - len(todo)} already done ({target}), {len(todo)} to run "
           f"({sum(bool(points[job.name]) for job in todo)} resumed) on {args.backend}; runs in {out}", flush=True)
     stop = []  # set by SIGINT / SIGTERM / SIGHUP: no new job starts, running ones get SIGTERM

@@ -3,6 +3,7 @@
 import csv
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -140,3 +141,74 @@ def test_an_alpha_sweep_gets_its_figure_of_final_values_against_alpha(tmp_path):
     with open(figures / "runs.csv") as f:
         per_run = {(r["method"], r["seed"]): float(r["final_entropy"]) for r in csv.DictReader(f)}
     assert sorted(per_run.values()) == pytest.approx(sorted(e for v in finals.values() for _, e in v), abs=1e-3)
+
+
+def saved_texts(monkeypatch):
+    """{file name: every text of the figure} for each figure plot.py saves: titles, legends, annotations."""
+    import matplotlib.figure
+    import matplotlib.text
+
+    texts, savefig = {}, matplotlib.figure.Figure.savefig
+
+    def record(fig, path, **kwargs):
+        texts[Path(path).name] = " | ".join(t.get_text() for t in fig.findobj(matplotlib.text.Text))
+        return savefig(fig, path, **kwargs)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", record)
+    return texts
+
+
+def synthetic(methods, stopped, seeds=2):
+    """Constant-return runs of `methods` on T-v0, and their progress: the `stopped` ones at 1000 of 8000 steps."""
+    runs = {("T-v0", m): {s: {"charts/episodic_return": [(0, i + s), (1000, i + s)], "losses/entropy": [(0, 1.0)]}
+                          for s in range(1, seeds + 1)} for i, m in enumerate(methods)}
+    progress = {("T-v0", m, s): (1000, 8000, "stopped_early" if m in stopped else "finished")
+                for m in methods for s in range(1, seeds + 1)}
+    return runs, progress
+
+
+def test_stopped_runs_are_marked_in_the_shared_legend_of_many_methods(tmp_path, monkeypatch):
+    """More than six methods (the entropy and alpha presets) share one legend beside the panels: a method stopped
+    early says "X of Y steps" there as in a panel's own legend, never looking like a finished shorter run."""
+    from benchmarks import plot
+
+    texts = saved_texts(monkeypatch)
+    methods = ["ppo"] + [f"rpo_alpha{a:g}" for a in (0.01, 0.1, 0.5, 1, 3)] + ["rpo"]
+    runs, progress = synthetic(methods, stopped={"rpo_alpha0.5"})
+    plot.plot_curves(runs, "charts/episodic_return", "return", tmp_path / "r.png", 1, progress)
+    said = texts["r.png"]
+    assert "rpo_alpha0.5 (2; 1.0k of 8k steps)" in said and "rpo_alpha0.1 (2) |" in said, said
+    assert plot.STOPPED in said
+
+
+def test_stopped_runs_are_marked_in_the_coefficient_outputs(tmp_path, monkeypatch):
+    """coefficients.md, coefficients.csv and coefficients.png say "X of Y steps" of a coefficient (or a baseline)
+    whose runs stopped early, and only of those."""
+    from benchmarks import plot
+
+    texts = saved_texts(monkeypatch)
+    runs, progress = synthetic(["ppo", "rpo_alpha0.1", "rpo_alpha1", "rpo"], stopped={"rpo_alpha1", "ppo"})
+    rows = plot.coefficient_rows(runs)
+    md = plot.write_coefficients(rows, tmp_path, progress)
+    assert md == (tmp_path / "coefficients.md").read_text().strip() and plot.STOPPED in md
+    lines = {line.split(" | ")[1]: line for line in md.splitlines() if line.startswith("| T-v0")}
+    assert "(2; 1.0k of 8k steps)" in lines["rpo_alpha1"] and "steps" not in lines["rpo_alpha0.1"]
+    with open(tmp_path / "coefficients.csv") as f:
+        assert {r["method"]: r["stopped_early"] for r in csv.DictReader(f)} == {
+            "rpo_alpha0.1": "", "rpo_alpha1": "1.0k of 8k steps"}
+    plot.plot_coefficients(runs, rows, tmp_path / "coefficients.png", progress)
+    said = texts["coefficients.png"]
+    assert said.count("1.0k of 8k steps") == 2 + 2 and "rpo (2) |" in said and plot.STOPPED in said, said
+    plot.write_coefficients(rows, tmp_path, {k: (v[0], v[1], "finished") for k, v in progress.items()})
+    assert "steps" not in (tmp_path / "coefficients.md").read_text()  # finished runs: no note
+
+
+def test_stopped_note_is_the_least_step_of_the_largest_schedule():
+    """stopped_note does what its docstring says: the least step any stopped seed reached, of the largest schedule
+    among the stopped seeds; finished seeds do not count."""
+    from benchmarks import plot
+
+    progress = {("T", "m", 1): (3000, 8000, "stopped_early"), ("T", "m", 2): (1000, 4000, "interrupted"),
+                ("T", "m", 3): (500, 2_000_000, "finished"), ("T", "n", 1): (8000, 8000, "finished")}
+    assert plot.stopped_note(progress, "T", "m") == "1.0k of 8k steps"
+    assert plot.stopped_note(progress, "T", "n") == ""

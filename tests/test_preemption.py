@@ -200,3 +200,33 @@ def test_sighup_stops_a_driver_as_sigterm_does(tmp_path):
         assert not processes(str(out))
     finally:
         kill_leftovers(out)
+
+
+def test_sigterm_stops_a_ray_driver_and_a_rerun_resumes(tmp_path):
+    """`kill -TERM` on a --backend ray driver: ray.init replaces the driver's SIGTERM handler, so the driver puts its
+    own back; it then stops as on the local backend: its job SIGTERMed (its checkpoint written), the closing line,
+    exit 130, no orphan; the same command resumes the run in its folder."""
+    pytest.importorskip("ray")
+    out, steps = tmp_path / "runs", 256 * 100
+    cmd = [sys.executable, SWEEP, "--methods", "ppo", "--env-ids", "Pendulum-v1", "--seeds", "1", "--total-timesteps",
+           str(steps), "--out", str(out), "--workers", "1", "--backend", "ray", *TINY, "--checkpoint-every", "2"]
+    try:
+        driver = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        deadline = time.time() + 180
+        while not list(out.glob("Pendulum-v1__ppo__1__*/checkpoint.pt")) and time.time() < deadline:
+            time.sleep(0.1)
+        time.sleep(0.5)
+        driver.send_signal(signal.SIGTERM)
+        stdout, stderr = driver.communicate(timeout=180)
+        assert driver.returncode == 130, stdout + stderr[-3000:]
+        assert "rerun the same command to go on" in stdout
+        assert markers(out)["Pendulum-v1__ppo__1"]["status"] == 75  # the job's own SIGTERM exit, checkpointed
+        assert not processes(str(out))
+        (run,) = run_dirs(out)
+        assert (run / "checkpoint.pt").exists()
+        again = run_sweep(*cmd[2:], cwd=tmp_path)
+        assert again.returncode == 0 and "1 to run (1 resumed)" in again.stdout, again.stdout + again.stderr[-3000:]
+    finally:
+        kill_leftovers(out)
+    assert run_dirs(out) == [run]
+    assert [s for s, _ in read_scalars(run)["charts/learning_rate"]] == list(range(256, steps + 1, 256))

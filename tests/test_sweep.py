@@ -249,6 +249,21 @@ def test_flags_the_sweep_sets_and_repeated_names_are_refused(monkeypatch, tmp_pa
     assert list(tmp_path.iterdir()) == []
 
 
+def test_a_repeated_coefficient_and_stop_after_0_are_refused(monkeypatch, tmp_path):
+    """An entropy coefficient given twice in any spelling (0 and 0.0, 0.01 and 1e-2) is one job name twice; --stop-after
+    0 is a count below 1, like --seeds 0. Each is one line, before anything runs."""
+    monkeypatch.chdir(tmp_path)
+    base = ["--scripts", "ppo_entropy_sweep.py", "--env-ids", "Pendulum-v1", "--seeds", "1", "--dry-run"]
+    for coefs, name in [(["0", "0.0"], "ppo_entropy_sweep_ent0"),
+                        (["0.01", "0.5", "1e-2"], "ppo_entropy_sweep_ent0.01")]:
+        with pytest.raises(SystemExit, match=f"^error: method {name} is given twice; one job a name"):
+            sweep.main([*base, "--", "--ent-coefs", *coefs])
+    for count in ("0", "-1"):
+        with pytest.raises(SystemExit, match="^error: --seeds, --workers, --total-timesteps and --stop-after must be"):
+            sweep.main(["--methods", "ppo", *base[2:], "--stop-after", count])
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_stop_after_runs_a_sweep_in_pieces(tmp_path):
     """`--stop-after` stops every run there, on the schedule of --total-timesteps; the same command again has nothing
     to do; a larger value continues each run in its folder, and none runs it to the end. The markers, runs.csv and
@@ -279,6 +294,28 @@ def test_stop_after_runs_a_sweep_in_pieces(tmp_path):
     assert rest.returncode == 0 and "1 to run (1 resumed)" in rest.stdout, rest.stdout + rest.stderr
     assert run_dirs(out) == [run] and markers(out)["Pendulum-v1__ppo__1"]["state"] == "finished"
     assert [s for s, _ in read_scalars(run)["charts/learning_rate"]] == list(range(256, steps + 1, 256))
+
+
+def test_a_rerun_refreshes_the_record_of_a_job_it_skips_as_done(tmp_path, capsys):
+    """A driver SIGKILLed leaves its job's marker as it started ({"status": null}, no state nor step); its orphan
+    finishes the run. The rerun skips the job as done and brings its marker up to the run's status.json, keeping
+    what it said of the job (its command, pid, host); the exit status nobody saw stays null."""
+    out = tmp_path / "runs"
+    flags = ["--methods", "ppo", "--env-ids", "Pendulum-v1", "--seeds", "1", "--total-timesteps", "512",
+             "--out", str(out), *TINY]
+    assert run_sweep(*flags, cwd=tmp_path).returncode == 0
+    path = out / "_jobs" / "Pendulum-v1__ppo__1.json"
+    ended = json.loads(path.read_text())
+    started = {k: ended[k] for k in ("job", "command", "log", "pid", "host", "runner_pid")}
+    path.write_text(json.dumps({"status": None, **started, "started": "2025-01-01 00:00:00"}))  # as the kill left it
+    assert sweep.main(flags) == 0
+    assert "1 jobs, 1 already done (finished), 0 to run" in capsys.readouterr().out
+    marker = json.loads(path.read_text())
+    (run,) = run_dirs(out)
+    assert {k: marker[k] for k in started} == started and marker["status"] is None and "refreshed" in marker
+    assert (marker["run"], marker["state"], marker["global_step"], marker["total_timesteps"], marker["done"]) == (
+        str(run), "finished", 512, 512, True)
+    assert sweep.main(flags) == 0 and json.loads(path.read_text()) == marker  # up to date: left as it is
 
 
 def test_ray_jobs_get_the_drivers_compile_cache(monkeypatch, tmp_path):
