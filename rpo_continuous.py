@@ -141,9 +141,11 @@ def make_envs(args, video_dir):
     except gym.error.Error as e:
         sys.exit(f"error: unknown env id {args.env_id!r}: {e}; see the README's environment list".replace("\n", " "))
     except ImportError as e:  # a task the installed stack cannot run (gymnasium 1.x: Pusher-v4 needs mujoco<3)
-        name = args.env_id.rsplit("-v", 1)[0]
-        newer = sorted(i for i in gym.registry if i.rsplit("-v", 1)[0] == name and i > args.env_id)
-        fix = f"use {newer[-1]}" if newer else "install the versions it names"
+        name, _, version = args.env_id.rpartition("-v")
+        newer = [i for i in gym.registry if i.rpartition("-v")[0] == name and i.rpartition("-v")[2].isdigit()
+                 and version.isdigit() and int(i.rpartition("-v")[2]) > int(version)]
+        fix = (f"use {max(newer, key=lambda i: int(i.rpartition('-v')[2]))}" if newer else
+               "install what it names, or pick a task the installed packages run")
         sys.exit(f"error: {args.env_id}: {e}; fix: {fix}".replace("\n", " "))
     except ValueError as e:
         sys.exit(f"error: {e}")
@@ -161,9 +163,9 @@ def import_env_family(env_id):
         modules, pip_name = ["shimmy"], "shimmy[dm-control]"
     elif "Bullet" in env_id:
         modules, pip_name = ["pybullet_envs_gymnasium", "pybullet"], "pybullet-envs-gymnasium"
-    for module in modules:  # pybullet's banner is C's print when it loads
-        with exit_on(ImportError, lambda e: f"{env_id} needs {module} ({e}); fix: pip install {pip_name}"), \
-                c_output_quiet():
+    for module in modules:
+        quiet = c_output_quiet() if module == "pybullet" else contextlib.nullcontext()  # its banner: C's, at load
+        with exit_on(ImportError, lambda e: f"{env_id} needs {module} ({e}); fix: pip install {pip_name}"), quiet:
             __import__(module)
     quiet_libraries()
 
@@ -525,7 +527,12 @@ def c_output_quiet():
     for stream in (sys.stdout, sys.stderr):
         if stream is not None:
             stream.flush()
-    saved, devnull = [os.dup(1), os.dup(2)], os.open(os.devnull, os.O_WRONLY)
+    try:
+        saved = [os.dup(1), os.dup(2)]
+    except OSError:  # a closed stdout or stderr: nothing to quiet
+        yield
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
     os.dup2(devnull, 1)
     os.dup2(devnull, 2)
     try:

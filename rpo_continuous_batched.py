@@ -18,6 +18,7 @@ Logged losses (`losses/*`) are means over every minibatch of the iteration. `cha
 
 import contextlib
 import dataclasses
+import importlib.metadata
 import importlib.util
 import json
 import math
@@ -711,6 +712,11 @@ def check_args(args):
         sys.exit(f"error: {args.env_id} on --engine warp (auto's choice on a GPU, and for Cartpole on the CPU) needs "
                  "mujoco-warp; fix: pip install \".[batched]\" (or pip install mujoco-warp), or --no-cuda --engine "
                  "mujoco (MuJoCo's C step on the CPU)")
+    if simulator(args.env_id, args.engine, on_gpu) == "warp":  # each mujoco-warp runs with its own minor of mujoco
+        warp_version, minor = importlib.metadata.version("mujoco-warp"), ".".join(mujoco.__version__.split(".")[:2])
+        if ".".join(warp_version.split(".")[:2]) != minor:
+            sys.exit(f"error: mujoco-warp {warp_version} with mujoco {mujoco.__version__}: they run together only at "
+                     f"the same minor version; fix: pip install \"mujoco-warp=={minor}.*\" (or --engine mujoco)")
     if args.dist not in DISTRIBUTIONS:
         sys.exit(f"error: unknown --dist {args.dist!r}; choose one of {', '.join(DISTRIBUTIONS)}")
     if args.rpo_alpha < 0:

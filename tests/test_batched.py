@@ -605,6 +605,19 @@ def test_bad_input_is_one_line(tmp_path):
         assert result.returncode == 1 and expected in result.stderr and len(result.stderr.strip().splitlines()) == 1
 
 
+def test_a_mujoco_warp_of_another_minor_version_than_mujoco_is_one_line(monkeypatch):
+    """mujoco-warp 4.0 and 4.1 fail inside put_model beside mujoco 4.2 (an attribute mujoco removed): refused before
+    anything is built, naming the matching mujoco-warp; the installed pair passes."""
+    B.check_args(B.Args(engine="warp", cuda=False, num_envs=8, num_steps=16, total_timesteps=256))
+    monkeypatch.setattr(B.importlib.metadata, "version", lambda name: "4.0.0")
+    monkeypatch.setattr(B.mujoco, "__version__", "4.2.0")
+    with pytest.raises(SystemExit) as refused:
+        B.check_args(B.Args(engine="warp", cuda=False, num_envs=8, num_steps=16, total_timesteps=256))
+    assert refused.value.code.startswith("error: mujoco-warp 4.0.0 with mujoco 4.2.0")
+    assert '"mujoco-warp==4.2.*"' in refused.value.code and "\n" not in refused.value.code
+    B.check_args(B.Args(engine="mujoco", cuda=False, num_envs=8, num_steps=16, total_timesteps=256))  # no warp
+
+
 def test_without_mujoco_warp_the_c_step_trains_and_warp_is_one_line_naming_the_fix(tmp_path):
     hide = tmp_path / "hide"
     hide.mkdir()

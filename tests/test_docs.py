@@ -157,14 +157,22 @@ def test_ci_installs_nothing_the_quickstart_does_not():
     """What CI passes is what a user gets: no constraints file, pin or index of CI's own."""
     readme, ci = pip_installs(quickstart_commands()), pip_installs(ci_commands())
     assert ci and all(install in readme for install in ci), f".ci/run installs {ci}; the README {readme}"
+    # nor through pip's environment (PIP_CONSTRAINT, PIP_INDEX_URL, PIP_CONFIG_FILE, ...): only its own quiet
+    settings = set(re.findall(r"\bPIP_[A-Z_]+", (ROOT / ".ci" / "run").read_text()))
+    assert settings <= {"PIP_DISABLE_PIP_VERSION_CHECK"}, settings
 
 
 def test_nothing_points_outside_the_project():
     """A user's clone has nothing beside it (no shared folder, no developers' guide): no tracked file may cite them."""
     import subprocess
 
-    files = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True,
-                           check=True).stdout.split()
+    if (ROOT / ".git").exists():
+        files = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True,
+                               check=True).stdout.split()
+    else:  # a copy that is no checkout (an archive): its files, less what runs and installs leave
+        skip = {"runs", "build", "dist", "__pycache__", ".pytest_cache", "wandb"}
+        files = [str(p.relative_to(ROOT)) for p in ROOT.rglob("*") if p.is_file() and not
+                 skip & set(p.relative_to(ROOT).parts) and ".egg-info" not in str(p)]
     for name in files:
         path = ROOT / name
         if path.suffix in (".py", ".md", ".toml", ".txt", ".cfg", "") and path.is_file():

@@ -45,3 +45,12 @@ def test_torch_jit_deprecations_are_silenced_after_dm_control_sets_them_to_alway
                             timeout=300)
     assert result.returncode == 0, result.stderr[-3000:]
     assert "script_method" not in result.stderr and "DeprecationWarning: other" in result.stderr
+
+
+def test_a_run_with_its_stdout_closed_still_trains(tmp_path):
+    """The fd-level quieting of pybullet's C output must not need a stdout: `script >&-` trains as before."""
+    env = {**os.environ, "PYTHONWARNINGS": "ignore"}
+    result = subprocess.run([sys.executable, str(ROOT / "ppo_continuous.py"), "--env-id", "HopperBulletEnv-v0",
+                             *QUIET], cwd=tmp_path, env=env, stderr=subprocess.PIPE, text=True, timeout=600,
+                            preexec_fn=lambda: os.close(1))
+    assert result.returncode == 0, result.stderr[-3000:]
