@@ -10,15 +10,22 @@ import pytest
 
 from benchmarks.common import ONE_RUN, ROOT, SCRIPTS, read_scalars, run_dirs
 
-# The suite's longest tests, with their time in seconds on CI's idle 2-core machine (estimates from --durations,
-# docs/tests.md). `pytest -n 2` (xdist's load scheduling) hands worker k the consecutive items [k c, (k + 1) c) first,
-# c = len(items) // workers // 4, then more from the front of the rest as each runs low. So they go first, spread
-# longest first over the workers (each to the one with the least so far) at the head of each one's first items,
-# rather than two of them on one worker at the end; the files of quick tests go last, so that the run ends on them.
+# The suite's longest tests, with their --durations in seconds: the profile of fb10af3 on a loaded machine (the
+# ratios matter), scaled where a test was made cheaper since (each learning test: 3 runs, not 5, at PPO's
+# 1,395 s for 5; RPO's 2,669 s was the same work under more load). `pytest -n 2`
+# (xdist's load scheduling) hands worker k the consecutive items [k c, (k + 1) c) first, c = len(items) // workers
+# // 4, then more from the front of the rest as each runs low. So these go first, spread longest first over the
+# workers (each to the one with the least so far) at the head of each one's first items, rather than two of them on
+# one worker at the end (the two Pendulum tests did: 4,064 s on one worker of a 4,968 s run); the files of quick
+# tests go last, so that the run ends on them.
 SLOW = {
-    "tests/test_learning.py::test_rpo_learns_pendulum_where_ppo_does_not[rpo_continuous.py]": 300,
-    "tests/test_learning.py::test_rpo_learns_pendulum_where_ppo_does_not[ppo_continuous.py]": 300,
-    "tests/test_batched.py::test_rpo_learns_cartpole_on_the_cpu": 150,
+    "tests/test_learning.py::test_rpo_learns_pendulum_where_ppo_does_not[rpo_continuous.py]": 840,
+    "tests/test_learning.py::test_rpo_learns_pendulum_where_ppo_does_not[ppo_continuous.py]": 840,
+    "tests/test_batched.py::test_rpo_learns_cartpole_on_the_cpu": 304,
+    "tests/test_batched.py::test_the_throughput_table_of_the_batched_script": 137,
+    "tests/test_benchmarks.py::test_a_baseline_checkout_runs_beside_the_current_scripts": 70,
+    "tests/test_benchmarks.py::test_throughput_table": 70,
+    "tests/test_plot.py::test_plot_figures_table_and_aggregates": 57,
 }
 QUICK_LAST = ("test_shared_blocks.py", "test_docs.py", "test_defaults.py", "test_gae.py", "test_agent.py",
               "test_dm_control.py")
