@@ -9,9 +9,10 @@ from conftest import ROOT
 
 
 def table(tmp_path, *flags):
-    """The rows of throughput.py's table (header first), each as its cells."""
+    """The rows of throughput.py's table (header first), each as its cells; runs of two rollouts, the fewest that
+    give a steady state (from the end of the first iteration)."""
     result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "throughput.py"), "--env-id", "Pendulum-v1",
-                             "--steps", "6144", "--env-steps", "1024", *flags, "--extra", "--no-compile"],
+                             "--steps", "4096", "--env-steps", "1024", *flags, "--extra", "--no-compile"],
                             cwd=tmp_path, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-2000:]
     return [line.strip("| ").split(" | ") for line in result.stdout.splitlines() if line.startswith("| ")]

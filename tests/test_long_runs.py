@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import (ONE_RUN, ROOT, SMALL, load_script, read_scalars, run_dirs, run_script, sigterm_on_step,
-                      train_in_process)
+from conftest import (ONE_RUN, ROOT, SCRIPTS, SMALL, load_script, read_scalars, run_dirs, run_script,
+                      sigterm_on_step, train_in_process)
 from test_cli import run_entry_point
 
 ITERATIONS = 24
@@ -185,8 +185,11 @@ def test_progress_lines_without_a_terminal(tmp_path):
     assert re.fullmatch(r"iteration 24/24 global_step=3072 SPS=\d+ return\(last 10\)=-?[\d.]+ left=0\.0 min", lines[-1])
 
 
-@pytest.mark.parametrize("env_id", ["HalfCheetah-v4", "dm_control/pendulum-swingup-v0"])
+@pytest.mark.parametrize("script, env_id", [*((s, "HalfCheetah-v4") for s in SCRIPTS),
+                                            ("ppo_continuous.py", "dm_control/pendulum-swingup-v0")])
 def test_capture_video(script, env_id, tmp_path):
+    """Every script's run records (its train passes the run's video folder), and the recording of each family is
+    make_env's (a shared block, the same in every script): DeepMind Control's once."""
     imageio = pytest.importorskip("imageio")
     pytest.importorskip("moviepy")
     # a run shorter than an episode: closing the env at the end saves the episode recorded so far
