@@ -16,7 +16,8 @@ def test_adapter_leaves_no_stand_ins_and_seeds_through_reset():
     had_gym = "gym" in sys.modules
     env = module.MinitaurEnv()
     assert ("gym" in sys.modules) == had_gym and "pkg_resources" not in sys.modules
-    assert not [name for name in sys.modules if name.startswith("pybullet_envs")]
+    # the old-gym package and its modules (pybullet_envs_gymnasium, another package, may be loaded by other tests)
+    assert not [name for name in sys.modules if name == "pybullet_envs" or name.startswith("pybullet_envs.")]
     assert env.observation_space.shape == (28,) and env.action_space.shape == (8,)
     assert env.observation_space.dtype == env.action_space.dtype == np.float32
     first, _ = env.reset(seed=5)
