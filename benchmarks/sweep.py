@@ -126,8 +126,8 @@ def pybullet_tasks():
     import gymnasium as gym
     import pybullet_envs_gymnasium  # noqa: F401  (registers its ids)
 
-    return ["AntBulletEnv-v0"] + sorted(e for e in gym.registry if e.endswith("BulletEnv-v0")
-                                        and e != "AntBulletEnv-v0") + ["MinitaurBulletEnv-v0"]
+    first, last = "AntBulletEnv-v0", "MinitaurBulletEnv-v0"  # Minitaur: registered by a script, if one ran here
+    return [first, *sorted(e for e in gym.registry if e.endswith("BulletEnv-v0") and e not in (first, last)), last]
 
 
 TABLE3_TASKS = dmc("acrobot-swingup", "fish-swim", "humanoid-stand", "humanoid-run", "pendulum-swingup",

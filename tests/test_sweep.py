@@ -372,3 +372,13 @@ def test_every_task_of_every_preset_builds():
 
     assert sweep.all_dmc_tasks() == [f"dm_control/{d}-{t}-v0" for d, t in suite.ALL_TASKS]
     assert set(sweep.PRESETS["isaacgym"][2]) == set(load_script(sweep.BATCHED).TASKS)
+
+
+def test_the_pybullet_preset_names_minitaur_once_after_a_script_registered_it():
+    """The scripts register MinitaurBulletEnv-v0 themselves: a sweep in a process that ran one (a worker of this
+    suite) must still list it once, last."""
+    from conftest import load_script
+
+    load_script("ppo_continuous.py").import_env_family("MinitaurBulletEnv-v0")
+    tasks = sweep.pybullet_tasks()
+    assert len(tasks) == len(set(tasks)) and tasks[0] == "AntBulletEnv-v0" and tasks[-1] == "MinitaurBulletEnv-v0"
