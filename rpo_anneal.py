@@ -139,9 +139,9 @@ def make_envs(args, video_dir):
         sys.exit(f"error: unknown env id {args.env_id!r}: {e}; see the README's environment list".replace("\n", " "))
     except ImportError as e:  # a task the installed stack cannot run (gymnasium 1.x: Pusher-v4 needs mujoco<3)
         name, _, version = args.env_id.rpartition("-v")
-        newer = [i for i in gym.registry if i.rpartition("-v")[0] == name and i.rpartition("-v")[2].isdigit()
-                 and version.isdigit() and int(i.rpartition("-v")[2]) > int(version)]
-        fix = (f"use {max(newer, key=lambda i: int(i.rpartition('-v')[2]))}" if newer else
+        versions = [int(v) for n, _, v in (i.rpartition("-v") for i in gym.registry) if n == name and v.isdigit()]
+        newest = max(versions, default=-1)
+        fix = (f"use {name}-v{newest}" if version.isdigit() and newest > int(version) else
                "install what it names, or pick a task the installed packages run")
         sys.exit(f"error: {args.env_id}: {e}; fix: {fix}".replace("\n", " "))
     except ValueError as e:

@@ -181,6 +181,18 @@ def test_a_killed_drivers_orphan_keeps_its_job_and_a_rerun_waits(tmp_path):
     assert logged == list(range(256, logged[-1] + 1, 256)) and logged[-1] >= 256 * 4
 
 
+def signal_once_written(cmd, cwd, out, name, signum, timeout):
+    """Start a driver, send it `signum` once its job's run folder holds `name` (and half a second more), and return
+    (the driver, its stdout, its stderr) when it has ended."""
+    driver = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + timeout
+    while not list(out.glob(f"Pendulum-v1__ppo__1__*/{name}")) and time.time() < deadline:
+        time.sleep(0.1)
+    time.sleep(0.5)
+    driver.send_signal(signum)
+    return (driver, *driver.communicate(timeout=timeout))
+
+
 def test_sighup_stops_a_driver_as_sigterm_does(tmp_path):
     """A closed terminal (SIGHUP) stops the driver's jobs with SIGTERM, so that they write their checkpoints, and
     leaves no orphan behind."""
@@ -188,13 +200,7 @@ def test_sighup_stops_a_driver_as_sigterm_does(tmp_path):
     cmd = [sys.executable, SWEEP, "--methods", "ppo", "--env-ids", "Pendulum-v1", "--seeds", "1", "--total-timesteps",
            str(256 * 100), "--out", str(out), *TINY, "--checkpoint-every", "2"]
     try:
-        driver = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, text=True)
-        deadline = time.time() + 120
-        while not list(out.glob("Pendulum-v1__ppo__1__*/status.json")) and time.time() < deadline:
-            time.sleep(0.1)
-        time.sleep(0.5)
-        driver.send_signal(signal.SIGHUP)
-        stdout, _ = driver.communicate(timeout=120)
+        driver, stdout, _ = signal_once_written(cmd, tmp_path, out, "status.json", signal.SIGHUP, 120)
         assert driver.returncode == 130, stdout
         assert markers(out)["Pendulum-v1__ppo__1"]["status"] == 75  # the job's own SIGTERM exit, checkpointed
         assert not processes(str(out))
@@ -211,13 +217,7 @@ def test_sigterm_stops_a_ray_driver_and_a_rerun_resumes(tmp_path):
     cmd = [sys.executable, SWEEP, "--methods", "ppo", "--env-ids", "Pendulum-v1", "--seeds", "1", "--total-timesteps",
            str(steps), "--out", str(out), "--workers", "1", "--backend", "ray", *TINY, "--checkpoint-every", "2"]
     try:
-        driver = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        deadline = time.time() + 180
-        while not list(out.glob("Pendulum-v1__ppo__1__*/checkpoint.pt")) and time.time() < deadline:
-            time.sleep(0.1)
-        time.sleep(0.5)
-        driver.send_signal(signal.SIGTERM)
-        stdout, stderr = driver.communicate(timeout=180)
+        driver, stdout, stderr = signal_once_written(cmd, tmp_path, out, "checkpoint.pt", signal.SIGTERM, 180)
         assert driver.returncode == 130, stdout + stderr[-3000:]
         assert "rerun the same command to go on" in stdout
         assert markers(out)["Pendulum-v1__ppo__1"]["status"] == 75  # the job's own SIGTERM exit, checkpointed
