@@ -205,21 +205,6 @@ class Agent(nn.Module):
             action = probs.sample()
         return action, probs.log_prob(action).sum(1), probs.entropy().sum(1), self.critic(x)
 
-    def numpy_policy(self):
-        """The rollout's policy, unperturbed, as a numpy function (obs, noise) -> loc + scale * noise of the current
-        weights: Normal, Laplace and Gumbel are location-scale families, so with standard noise it samples. Numpy,
-        as the rollout acts on one observation a step, where torch's per-call overhead costs more than the MLP."""
-        layers = [(m.weight.detach().cpu().numpy().T, m.bias.detach().cpu().numpy())
-                  for m in self.actor_mean if isinstance(m, nn.Linear)]
-        scale = self.actor_logstd.detach().exp().cpu().numpy()
-
-        def act(x, noise):
-            for w, b in layers[:-1]:
-                x = np.tanh(x @ w + b)
-            return x @ layers[-1][0] + layers[-1][1] + scale * noise
-
-        return act
-
 
 def compute_gae(rewards, values, terminations, truncations, final_values, next_value, gamma, gae_lambda,
                 bootstrap_truncated=False):
@@ -309,6 +294,22 @@ def adam_step(flat_params, grad, adam, lr, betas=(0.9, 0.999), eps=1e-5):
     flat_params.sub_(adam["exp_avg"] / denom * (lr / (1 - betas[0] ** adam["step"])))
 
 
+class FlatAdam:
+    """The optimizer: torch.optim.Adam with torch.nn.utils.clip_grad_norm_, up to float rounding, on one flat tensor
+    holding every parameter of `module` (the functions above). `step(loss, lr, max_grad_norm)` is CleanRL's
+    optimizer.zero_grad(), loss.backward(), clip_grad_norm_ and optimizer.step(); `state` is Adam's, checkpointed."""
+
+    def __init__(self, module, betas=(0.9, 0.999), eps=1e-8):
+        self.params = list(module.parameters())
+        self.flat_params = flatten_parameters(module)
+        self.state, self.betas, self.eps = adam_state(self.flat_params), betas, eps
+
+    def step(self, loss, lr, max_grad_norm):
+        grad = torch.cat([g.view(-1) for g in torch.autograd.grad(loss, self.params)])  # backward, one flat gradient
+        with torch.no_grad():
+            adam_step(self.flat_params, clip_grad_norm(grad, max_grad_norm), self.state, lr, self.betas, self.eps)
+
+
 def annealed_alpha(rpo_alpha, iteration, num_iterations):
     """RPO-anneal: alpha for the policy update of `iteration` (1-based): rpo_alpha at the first,
     falling by the same step at each update, exactly 0 at the last (0 throughout for a single one)."""
@@ -318,7 +319,7 @@ def annealed_alpha(rpo_alpha, iteration, num_iterations):
 def train(args):
     """One training run of `args` (checked by `check_args`), or the rest of the run of `args.resume`;
     returns its run folder's name."""
-    run = Run(args)  # the run's folder; on a resume, the checkpoint's
+    run = Run(args)  # the run's folder, its checkpoints, logs and signals; on a resume, the checkpoint's
     if run.done:  # finished, or at its --stop-after already
         return run.name
 
@@ -336,22 +337,15 @@ def train(args):
     action_dim = int(np.prod(envs.single_action_space.shape))
     action_dtype = envs.single_action_space.dtype
     agent = Agent(obs_dim, action_dim, args.dist, args.rpo_alpha).to(device)
-    flat_params = flatten_parameters(agent)
-    params = list(agent.parameters())
-    adam = adam_state(flat_params)
-    lr_now = args.learning_rate
+    optimizer = FlatAdam(agent, eps=1e-5)  # torch.optim.Adam with CleanRL's eps, on one flat tensor
 
     def update_step(minibatch, lr):
-        """One minibatch: the PPO loss's gradient, its norm clipped, an Adam step; returns loss terms and log-ratios."""
+        """One minibatch: the PPO loss and the optimizer's step; returns loss terms and log-ratios."""
         loss, losses, logratio = ppo_loss(agent, *minibatch, args)
-        grad = torch.cat([g.view(-1) for g in torch.autograd.grad(loss, params)])
-        with torch.no_grad():
-            adam_step(flat_params, clip_grad_norm(grad, args.max_grad_norm), adam, lr)
+        optimizer.step(loss, lr, args.max_grad_norm)  # zero_grad, backward, clip_grad_norm_ and step
         return losses, logratio
 
     update_step = compile_step(update_step, args.compile)  # one compiled graph, or eager: a line says which
-    noise_dist = agent.dist(torch.zeros(action_dim, device=device), torch.ones(action_dim, device=device),
-                            validate_args=False)
     generators = {}  # random-number generators of the script's own, for the checkpoints
 
     # Rollout storage, on the host: the env loop writes numpy, the update reads it as tensors without copies
@@ -363,29 +357,21 @@ def train(args):
     final_values = np.zeros((args.num_steps, args.num_envs), dtype=np.float32)
 
     # TRY NOT TO MODIFY: start the game
-    stop = run.catch_signals()  # SIGTERM / SIGINT: finish the step, write the checkpoint, exit with EXIT_INTERRUPTED
-    if run.checkpoint is not None:  # before the reset: its observations are normalized with the saved statistics
-        lr_now = restore_training(run.checkpoint, agent, adam, envs, generators)
-    state = snapshot(envs, generators)  # what a checkpoint holds besides the agent and Adam
+    global_step = run.start(agent, optimizer, envs, generators)  # a resume restores all before the reset
     next_obs, _ = envs.reset(seed=run.reset_seed)
-    run.start(agent, adam, state, lr_now)
-    global_step = start_step = run.global_step
-    start_time, recent_returns = time.time(), deque(maxlen=10)
-    try:
-        for iteration in range(run.start_iteration, run.last_iteration + 1):  # --stop-after may end it early
-            iteration_start_step = global_step
+    with run:  # the logs are closed on disk whatever ends the run
+        for iteration in run.iterations():  # to --stop-after; SIGTERM or SIGINT: to the end of this iteration
             # Annealing the rate if instructed to do so.
             frac = 1.0 - (iteration - 1.0) / args.num_iterations
             lr_now = frac * args.learning_rate if args.anneal_lr else args.learning_rate
             agent.rpo_alpha = annealed_alpha(args.rpo_alpha, iteration, args.num_iterations)  # RPO-anneal
 
             with torch.inference_mode():
-                noise = noise_dist.sample((args.num_steps, args.num_envs)).cpu().numpy()
-                policy = rollout_policy(agent, [next_obs, obs], device)  # numpy's, unless the Agent was changed
+                policy = rollout_policy(agent, next_obs, obs)  # the unperturbed policy, its noise drawn
                 for step in range(args.num_steps):
                     global_step += args.num_envs
                     obs[step] = next_obs
-                    actions[step] = policy(obs[step], noise[step])
+                    actions[step] = policy(next_obs)
                     next_obs, reward, terminations[step], truncations[step], infos = envs.step(
                         actions[step].astype(action_dtype, copy=False))
                     rewards[step] = reward
@@ -395,17 +381,12 @@ def train(args):
                             for i in np.flatnonzero(final["_episode"]):
                                 writer.add_scalar("charts/episodic_return", final["episode"]["r"][i], global_step)
                                 writer.add_scalar("charts/episodic_length", final["episode"]["l"][i], global_step)
-                                recent_returns.append(final["episode"]["r"][i])
+                                run.recent_returns.append(final["episode"]["r"][i])
                         if args.bootstrap_truncated and truncations[step].any():
                             ended = np.flatnonzero(truncations[step])
                             final_obs = np.stack(infos["final_obs"][ended]).astype(np.float32)
                             final_values[step, ended] = (
                                 agent.get_value(torch.from_numpy(final_obs).to(device)).view(-1).cpu().numpy())
-                    if stop:
-                        break
-            if stop:  # the agent is as it was before this rollout: checkpoint the state of then
-                run.save(iteration - 1, iteration_start_step, state, lr_now)
-                break
 
             # The policy did not change during the rollout: log-probabilities and values in one batch
             b_obs = torch.from_numpy(obs.reshape(-1, obs_dim)).to(device)
@@ -438,41 +419,17 @@ def train(args):
                 if args.target_kl is not None and ratio_stats(logratio, args.clip_coef)[1] > args.target_kl:
                     break
 
-            # the iteration's means over its minibatches, and whether the parameters are finite, with one host sync
-            value_loss, policy_loss, entropy, finite_params = torch.cat(
-                [torch.stack(mb_losses).mean(0), flat_params.isfinite().all().view(1)]).tolist()
-            # minibatches are equal in size: the mean of their means is the mean over all their samples
+            # the iteration's means over its minibatches (equal in size: the mean of all their samples), one sync
+            value_loss, policy_loss, entropy = torch.stack(mb_losses).mean(0).tolist()
             old_approx_kl, approx_kl, clipfrac = torch.stack(
                 ratio_stats(torch.cat(mb_logratios), args.clip_coef)).tolist()
-            if not (finite_params and np.isfinite([value_loss, policy_loss, entropy]).all()):
-                raise FloatingPointError(
-                    f"non-finite loss or parameters at iteration {iteration} (global step {global_step}): value "
-                    f"{value_loss}, policy {policy_loss}, entropy {entropy}; the last good checkpoint, kept, is "
-                    f"{run.checkpoint_path} (iteration {run.last_checkpoint})")
-            sps = int((global_step - start_step) / (time.time() - start_time))
-            for tag, value in {"charts/learning_rate": lr_now, "charts/rpo_alpha": agent.rpo_alpha,
-                               "losses/value_loss": value_loss, "losses/policy_loss": policy_loss,
-                               "losses/entropy": entropy, "losses/old_approx_kl": old_approx_kl,
-                               "losses/approx_kl": approx_kl, "losses/clipfrac": clipfrac,
-                               "losses/explained_variance": explained_variance(values, returns),
-                               "charts/SPS": sps}.items():
-                writer.add_scalar(tag, value, global_step)
-
-            state = snapshot(envs, generators)
-            periodic = args.checkpoint_every and iteration % args.checkpoint_every == 0
-            if stop or periodic or iteration == run.last_iteration:
-                run.save(iteration, global_step, state, lr_now)
-            run.report_progress(iteration, global_step, sps, recent_returns)
-            if stop:
-                break
-
-        if not stop:  # the run's end; a signal here leaves it unfinished, and --resume does the end again
-            run.finish(global_step, state, lr_now, recent_returns)
-    finally:  # what was logged stays on disk, whatever ended the run
-        envs.close()
-        run.close()
-    if stop:
-        run.exit_interrupted()
+            # logged, checked finite, checkpointed (every --checkpoint-every, at a signal and at the end), reported
+            run.end_iteration(iteration, global_step, lr_now, {
+                "charts/learning_rate": lr_now, "charts/rpo_alpha": agent.rpo_alpha,
+                "losses/value_loss": value_loss, "losses/policy_loss": policy_loss, "losses/entropy": entropy,
+                "losses/old_approx_kl": old_approx_kl, "losses/approx_kl": approx_kl, "losses/clipfrac": clipfrac,
+                "losses/explained_variance": explained_variance(values, returns)})
+        run.finish()  # model.pt, the evaluation and the closing line; after a signal, exit EXIT_INTERRUPTED instead
     return run.name
 
 
@@ -637,12 +594,14 @@ def compile_step(update_step, enabled):
 
 
 class Run:
-    """A run's folder and what it writes there (TensorBoard events, checkpoint.pt, model.pt), and the signals that
-    stop it. --resume continues the checkpoint's folder on the same step axis, with new episodes (simulators'
+    """A run's folder and what it writes there (TensorBoard events, checkpoint.pt, status.json, model.pt), its
+    progress, and the signals that stop it: `train` calls start, iterations, end_iteration and finish, inside
+    `with run:`. --resume continues the checkpoint's folder on the same step axis, with new episodes (simulators'
     states are not in checkpoints) seeded by (seed, iteration)."""
 
     def __init__(self, args):
-        self.args, self.stop, self.handlers, self.bar = args, [], {}, None
+        self.args, self.stop, self.handlers, self.bar, self.envs = args, [], {}, None, None
+        self.recent_returns = deque(maxlen=10)  # of the progress and the closing line
         self.checkpoint = load_file(checkpoint_file(args.resume)) if args.resume else None
         if self.checkpoint is None:
             name = f"{args.env_id.replace('/', '-')}__{args.exp_name}__{args.seed}__{int(time.time())}"
@@ -691,32 +650,65 @@ class Run:
             self.writer.flush()
         return self.writer
 
-    def catch_signals(self):
-        """From now on a SIGTERM or SIGINT is appended to the list returned: the loop finishes its step, writes the
-        checkpoint and stops. A second one (a hung env step, say) exits at once, the last checkpoint kept."""
+    def start(self, agent, optimizer, envs, generators):
+        """Training starts: SIGTERM and SIGINT are caught from now on; a resume puts back the agent, the optimizer
+        and what `snapshot` takes (before the envs reset: its first observations are normalized with the saved
+        statistics); a new run writes its first checkpoint (or exits in one line). Returns the global step."""
+        self.agent, self.optimizer, self.envs, self.generators = agent, optimizer, envs, generators
         if threading.current_thread() is threading.main_thread():  # only the main thread may set handlers
             self.handlers = {s: signal.signal(s, self.on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
-        return self.stop
+        self.lr = self.args.learning_rate
+        if self.checkpoint is not None:
+            self.lr = restore_training(self.checkpoint, agent, optimizer.state, envs, generators)
+        self.state = snapshot(envs, generators)  # what a checkpoint holds besides the agent and the optimizer
+        if self.checkpoint is None:
+            self.save(0, 0)
+        self.use_bar = sys.stderr.isatty()  # tqdm's bar on a terminal; without tqdm, or elsewhere, lines
+        return self.global_step
 
     def on_signal(self, signum, frame):
+        """The first SIGTERM or SIGINT stops the loop at the end of its iteration, after its checkpoint; a second
+        one (a hung env step, say) exits at once, the last checkpoint kept."""
         if self.stop:
             os.write(2, f"second signal {signum}: stopping at once, the last checkpoint is kept\n".encode())
             raise SystemExit(128 + signum)
         self.stop.append(signum)
 
-    def start(self, agent, adam, state, lr):
-        """Training starts: a new run's first checkpoint (or a one-line exit), and on a terminal tqdm's bar."""
-        self.agent, self.adam, self.start_time = agent, adam, time.time()
-        if self.checkpoint is None:
-            self.save(0, 0, state, lr)
-        self.use_bar = sys.stderr.isatty()  # tqdm's bar on a terminal; without tqdm, or elsewhere, lines
+    def iterations(self):
+        """The iterations of this piece of the schedule (to --stop-after's), none more after a signal."""
+        self.start_time, self.start_step = time.time(), self.global_step
+        for iteration in range(self.start_iteration, self.last_iteration + 1):
+            yield iteration
+            if self.stop:
+                return
 
-    def save(self, iteration, global_step, state, lr, finished=False):
-        """checkpoint.pt: the state after `iteration`, `state` the `snapshot` of when the agent last changed."""
+    def end_iteration(self, iteration, global_step, lr, scalars):
+        """An iteration's end: its scalars and steps/s logged; the losses and parameters checked finite (or the
+        run stops, its last good checkpoint kept); a checkpoint every --checkpoint-every iterations, at a signal and
+        at the last iteration; the progress reported."""
+        finite_params = self.optimizer.flat_params.isfinite().all().item()
+        losses = [scalars[f"losses/{term}"] for term in ("value_loss", "policy_loss", "entropy")]
+        if not (finite_params and np.isfinite(losses).all()):
+            raise FloatingPointError(
+                f"non-finite loss or parameters at iteration {iteration} (global step {global_step}): value "
+                f"{losses[0]}, policy {losses[1]}, entropy {losses[2]}; the last good checkpoint, kept, is "
+                f"{self.checkpoint_path} (iteration {self.last_checkpoint})")
+        sps = int((global_step - self.start_step) / (time.time() - self.start_time))
+        for tag, value in {**scalars, "charts/SPS": sps}.items():
+            self.writer.add_scalar(tag, value, global_step)
+        self.global_step, self.lr, self.state = global_step, lr, snapshot(self.envs, self.generators)
+        periodic = self.args.checkpoint_every and iteration % self.args.checkpoint_every == 0
+        if self.stop or periodic or iteration == self.last_iteration:
+            self.save(iteration, global_step)
+        self.report_progress(iteration, global_step, sps)
+
+    def save(self, iteration, global_step, finished=False):
+        """checkpoint.pt: the state after `iteration` (the agent, the optimizer and the last `snapshot`)."""
         try:
             save_atomically({"args": vars(self.args), "iteration": iteration, "global_step": global_step,
-                             "finished": finished, "learning_rate": lr, "rpo_alpha": self.agent.rpo_alpha,
-                             "agent": self.agent.state_dict(), "adam": self.adam, **state}, self.checkpoint_path)
+                             "finished": finished, "learning_rate": self.lr, "rpo_alpha": self.agent.rpo_alpha,
+                             "agent": self.agent.state_dict(), "adam": self.optimizer.state, **self.state},
+                            self.checkpoint_path)
             self.last_checkpoint = iteration
             self.write_status(iteration, global_step, finished)
         except Exception as e:
@@ -739,14 +731,14 @@ class Run:
             json.dump(status, f, indent=1, default=str)
         os.replace(f"{path}.tmp", path)
 
-    def report_progress(self, iteration, global_step, sps, recent_returns):
+    def report_progress(self, iteration, global_step, sps):
         """The bar's step, steps/s and recent return; without a bar, a line every 10 iterations and at the end."""
-        recent, n = f"{np.mean(recent_returns):.1f}" if recent_returns else "-", self.last_iteration
+        recent, n = f"{np.mean(self.recent_returns):.1f}" if self.recent_returns else "-", self.last_iteration
         if self.bar is None and self.use_bar:  # after the first iteration: the lines of its start stand above the bar
             with contextlib.suppress(ImportError):
                 from tqdm import tqdm
 
-                self.bar = tqdm(total=n * self.args.batch_size, initial=self.global_step, unit="step",
+                self.bar = tqdm(total=n * self.args.batch_size, initial=self.start_step, unit="step",
                                 unit_scale=True, dynamic_ncols=True)
             self.use_bar = self.bar is not None
         if self.bar is not None:
@@ -757,13 +749,16 @@ class Run:
             print(f"iteration {iteration}/{n} global_step={global_step} SPS={sps} return(last 10)={recent} "
                   f"left={left / 60:.1f} min", flush=True)
 
-    def finish(self, global_step, state, lr, recent_returns):
-        """The run's end: model.pt with --save-model, the evaluation, a checkpoint that says "finished", and a closing
-        line. A signal stops the evaluation, and then neither it nor "finished" is written: --resume does the end
-        again. A run that --stop-after ends short of its schedule only says where it stopped and how to go on."""
-        args, agent = self.args, self.agent
+    def finish(self):
+        """The loop's end. After a signal: a line saying how to go on, and exit EXIT_INTERRUPTED. A run that
+        --stop-after ends short of its schedule says where it stopped and how to go on. The schedule's end:
+        model.pt with --save-model, the evaluation, a checkpoint that says "finished", and a closing line; a signal
+        stops the evaluation, and then neither it nor "finished" is written: --resume does the end again."""
+        args, agent, global_step, recent_returns = self.args, self.agent, self.global_step, self.recent_returns
         if self.bar is not None:
             self.bar.close()  # the closing line below the bar
+        if self.stop:
+            self.exit_interrupted()
         logs = f"curves: tensorboard --logdir {os.path.dirname(self.dir) or '.'}"
         recent = (f"{RECENT_RETURNS.format(len(recent_returns))} {np.mean(recent_returns):.2f}" if recent_returns
                   else "no episode ended")
@@ -772,26 +767,35 @@ class Run:
                   f"{recent}: {self.dir}; go on with --resume {self.dir}; {logs}", flush=True)
             return
         episodes = args.eval_episodes if args.eval_episodes is not None else 10 * args.save_model
-        obs_stats = state["normalization"][0][0]  # env 0's observation statistics
+        obs_stats = self.state["normalization"][0][0]  # env 0's observation statistics
         if args.save_model:
             save_atomically({"args": vars(args), "obs_dim": agent.actor_mean[0].in_features, "action_dim":
                              agent.actor_logstd.shape[1], "agent": agent.state_dict(), "obs_rms": obs_stats},
                             os.path.join(self.dir, "model.pt"))
         device = agent.actor_logstd.device
         returns = evaluate(agent, obs_stats, args, episodes, args.seed, device, self.stop) if episodes else []
-        if not self.stop:
-            if returns:
-                self.writer.add_scalar("eval/episodic_return", np.mean(returns), global_step)
-                print(f"eval: mean return {np.mean(returns):.3f} over {episodes} episodes: "
-                      f"{' '.join(f'{r:.3f}' for r in returns)}", flush=True)
-            self.save(args.num_iterations, global_step, state, lr, finished=True)
-            print(f"finished {self.dir}: {global_step} steps, {recent}; {logs}", flush=True)
+        if self.stop:
+            self.exit_interrupted()
+        if returns:
+            self.writer.add_scalar("eval/episodic_return", np.mean(returns), global_step)
+            print(f"eval: mean return {np.mean(returns):.3f} over {episodes} episodes: "
+                  f"{' '.join(f'{r:.3f}' for r in returns)}", flush=True)
+        self.save(args.num_iterations, global_step, finished=True)
+        print(f"finished {self.dir}: {global_step} steps, {recent}; {logs}", flush=True)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exception):
+        self.close()
 
     def close(self):
-        """Close the logs, so that all the run wrote is on disk (with --track, the videos go to wandb), then put the
-        signal handlers back."""
+        """Close the envs and the logs, so that all the run wrote is on disk (with --track, the videos go to wandb),
+        then put the signal handlers back."""
         if self.bar is not None:
             self.bar.close()
+        if self.envs is not None:
+            self.envs.close()
         self.writer.close()
         if self.args.track:
             import wandb
@@ -887,34 +891,51 @@ def restore_training(checkpoint, agent, adam, envs, generators):
     return checkpoint["learning_rate"]
 
 
-def rollout_policy(agent, obs, device):
-    """The rollout's policy (obs, noise) -> action: `agent.numpy_policy()`, if it computes the agent's own
-    distribution (loc + scale * noise, to float32 rounding) on 32 observations spread over `obs`, arrays of them
-    (this rollout's first, then the last rollout's). An Agent changed where numpy_policy does not follow (a ReLU, a
-    LayerNorm, a state-dependent scale) acts through torch from then on, as one line says: slower, but the rollout
-    then samples the policy whose log-probabilities the update uses."""
+def numpy_policy(agent):
+    """The rollout's policy, unperturbed, as a numpy function (obs, noise) -> loc + scale * noise of the Agent's
+    current weights (its actor_mean's Linear layers with tanh between, its actor_logstd): Normal, Laplace and Gumbel
+    are location-scale families, so with standard noise it samples. Numpy, as the rollout acts on one observation a
+    step, where torch's per-call overhead costs more than the MLP."""
+    layers = [(m.weight.detach().cpu().numpy().T, m.bias.detach().cpu().numpy())
+              for m in agent.actor_mean if isinstance(m, nn.Linear)]
+    scale = agent.actor_logstd.detach().exp().cpu().numpy()
+
+    def act(x, noise):
+        for w, b in layers[:-1]:
+            x = np.tanh(x @ w + b)
+        return x @ layers[-1][0] + layers[-1][1] + scale * noise
+
+    return act
+
+
+def rollout_policy(agent, next_obs, obs):
+    """This rollout's policy, obs -> action, a sample of the agent's unperturbed distribution: `numpy_policy` with
+    the rollout's standard noise drawn at once, if it computes the agent's own distribution (loc + scale * noise, to
+    float32 rounding) on 32 observations spread over `next_obs` and `obs` (this rollout's first, the last rollout's).
+    An Agent changed where numpy_policy does not follow (a ReLU, a LayerNorm, a state-dependent scale, a distribution
+    without loc and scale, a tanh-squashed one) acts by torch's `agent.get_dist(obs).sample()` from then on, as one
+    line says: slower, but the rollout then samples the policy whose log-probabilities the update uses."""
+    device = next(agent.parameters()).device
     if not getattr(agent, "acts_in_torch", False):
-        obs = np.concatenate([o.reshape(-1, o.shape[-1]) for o in obs])
-        obs = obs[::max(1, len(obs) // 32)]  # a few: numpy's matmul goes multithreaded (slow here) past 64 rows
-        dist = agent.get_dist(torch.from_numpy(obs).to(device))
-        loc, scale = dist.loc.cpu().numpy(), dist.scale.cpu().numpy()
-        zeros = np.zeros_like(loc)
-        try:  # a changed actor may also break numpy_policy itself (a nested Sequential, a module of its own)
-            policy = agent.numpy_policy()
-            if (np.allclose(policy(obs, zeros), loc, rtol=1e-4, atol=1e-5)
-                    and np.allclose(policy(obs, zeros + 1) - policy(obs, zeros), scale, rtol=1e-4, atol=1e-5)):
-                return policy
+        try:  # whatever a changed Agent breaks here sends it to torch
+            examples = np.concatenate([next_obs, obs.reshape(-1, obs.shape[-1])])
+            examples = examples[::max(1, len(examples) // 32)]  # a few: numpy's matmul goes multithreaded past 64 rows
+            dist = agent.get_dist(torch.from_numpy(examples).to(device))
+            loc, scale = dist.loc.cpu().numpy(), dist.scale.cpu().numpy()
+            policy, zeros = numpy_policy(agent), np.zeros_like(loc)
+            if (np.allclose(policy(examples, zeros), loc, rtol=1e-4, atol=1e-5) and np.allclose(
+                    policy(examples, zeros + 1) - policy(examples, zeros), scale, rtol=1e-4, atol=1e-5)):
+                standard = agent.dist(torch.zeros(loc.shape[1], device=device), torch.ones(loc.shape[1], device=device),
+                                      validate_args=False)
+                noise = iter(standard.sample(obs.shape[:2]).cpu().numpy())  # a step's noise per call
+                return lambda x: policy(x, next(noise))
         except Exception:
             pass
         agent.acts_in_torch = True
-        print("rollout: acting through torch, as Agent.numpy_policy() does not compute what Agent.get_dist does "
-              "(was the actor changed?); change numpy_policy to match it to act in numpy again", flush=True)
-
-    def act(x, noise):
-        dist = agent.get_dist(torch.from_numpy(x).to(device))
-        return (dist.loc + dist.scale * torch.from_numpy(noise).to(device)).cpu().numpy()
-
-    return act
+        print("rollout: acting through torch (agent.get_dist(obs).sample()), as numpy_policy does not compute what "
+              "Agent.get_dist does (was the Agent changed?); make numpy_policy match it to act in numpy again",
+              flush=True)
+    return lambda x: agent.get_dist(torch.from_numpy(x).to(device)).sample().cpu().numpy()
 
 
 def evaluate(agent, obs_stats, args, episodes, seed, device, stop=()):

@@ -96,6 +96,262 @@ def make_envs(env_id, num_envs, seed, device, engine="auto"):
     return TASKS[env_id](num_envs, seed, device, simulator(env_id, engine, torch.device(device).type == "cuda"))
 
 
+def layer_init(layer, std=np.sqrt(2), bias_const=0.0):
+    torch.nn.init.orthogonal_(layer.weight, std)
+    torch.nn.init.constant_(layer.bias, bias_const)
+    return layer
+
+
+class Agent(nn.Module):
+    def __init__(self, obs_dim, action_dim, dist="normal", rpo_alpha=0.0, hidden=64):
+        super().__init__()
+        self.dist = DISTRIBUTIONS[dist]
+        self.rpo_alpha = rpo_alpha
+        self.critic = nn.Sequential(layer_init(nn.Linear(obs_dim, hidden)), nn.Tanh(),
+                                    layer_init(nn.Linear(hidden, hidden)), nn.Tanh(),
+                                    layer_init(nn.Linear(hidden, 1), std=1.0))
+        self.actor_mean = nn.Sequential(layer_init(nn.Linear(obs_dim, hidden)), nn.Tanh(),
+                                        layer_init(nn.Linear(hidden, hidden)), nn.Tanh(),
+                                        layer_init(nn.Linear(hidden, action_dim), std=0.01))
+        self.actor_logstd = nn.Parameter(torch.zeros(1, action_dim))
+
+    def get_value(self, x):
+        return self.critic(x)
+
+    def get_dist(self, x, perturb=False):
+        """The action distribution at x; with `perturb`, RPO's: location + z, z ~ U(-alpha, alpha)."""
+        loc = self.actor_mean(x)
+        if perturb and self.rpo_alpha > 0:  # RPO: perturb the mean in the update, a fresh z per sample and dimension
+            # alpha scales a U(-1, 1) draw (rather than being its bound) so that torch.compile can keep it a variable
+            loc = loc + torch.empty_like(loc).uniform_(-1.0, 1.0) * self.rpo_alpha
+        # validate_args=False: no argument checks on the hot path
+        return self.dist(loc, self.actor_logstd.exp().expand_as(loc), validate_args=False)
+
+    def get_action_and_value(self, x, action=None):
+        """Without `action` (rollout): sample the unperturbed policy. With it (update): RPO perturbs."""
+        probs = self.get_dist(x, perturb=action is not None)
+        if action is None:
+            action = probs.sample()
+        return action, probs.log_prob(action).sum(1), probs.entropy().sum(1), self.critic(x)
+
+
+def compute_gae(rewards, values, terminations, truncations, final_values, next_value, gamma, gae_lambda,
+                bootstrap_truncated=False):
+    """Generalized advantage estimation over a rollout of shape (num_steps, num_envs); returns (advantages, returns).
+    Step t's successor value is values[t + 1] (next_value after the last step), unless step t ended its episode:
+    then 0 after a termination, and after a truncation 0 too (the paper's implementation) or, with
+    `bootstrap_truncated`, final_values[t], the value of the episode's final observation."""
+    dones = terminations | truncations
+    successor = np.concatenate([values[1:], next_value[None]])
+    bootstrap = truncations & ~terminations if bootstrap_truncated else np.zeros_like(dones)
+    successor = np.where(dones, np.where(bootstrap, final_values, 0.0), successor)
+    deltas = rewards + gamma * successor - values
+    decay = gamma * gae_lambda * (1.0 - dones)
+    advantages = np.zeros_like(rewards)
+    lastgaelam = np.zeros_like(rewards[0])
+    for t in reversed(range(rewards.shape[0])):
+        lastgaelam = advantages[t] = deltas[t] + decay[t] * lastgaelam
+    return advantages, advantages + values
+
+
+def ppo_loss(agent, mb_obs, mb_actions, mb_logprobs, mb_advantages, mb_returns, mb_values, args):
+    """The PPO loss of one minibatch and its diagnostics (CleanRL's ppo_continuous_action)."""
+    _, newlogprob, entropy, newvalue = agent.get_action_and_value(mb_obs, mb_actions)
+    logratio = newlogprob - mb_logprobs
+    ratio = logratio.exp()
+    if args.norm_adv:
+        mb_advantages = (mb_advantages - mb_advantages.mean()) / (mb_advantages.std() + 1e-8)
+    # Policy loss
+    pg_loss1 = -mb_advantages * ratio
+    pg_loss2 = -mb_advantages * torch.clamp(ratio, 1 - args.clip_coef, 1 + args.clip_coef)
+    pg_loss = torch.max(pg_loss1, pg_loss2).mean()
+    # Value loss
+    newvalue = newvalue.view(-1)
+    if args.clip_vloss:
+        v_loss_unclipped = (newvalue - mb_returns) ** 2
+        v_clipped = mb_values + torch.clamp(newvalue - mb_values, -args.clip_coef, args.clip_coef)
+        v_loss_clipped = (v_clipped - mb_returns) ** 2
+        v_loss = 0.5 * torch.max(v_loss_unclipped, v_loss_clipped).mean()
+    else:
+        v_loss = 0.5 * ((newvalue - mb_returns) ** 2).mean()
+    entropy_loss = entropy.mean()
+    loss = pg_loss - args.ent_coef * entropy_loss + v_loss * args.vf_coef
+    return loss, torch.stack([v_loss, pg_loss, entropy_loss]).detach(), logratio.detach()
+
+
+def ratio_stats(logratio, clip_coef):
+    """old_approx_kl, approx_kl (http://joschu.net/blog/kl-approx.html) and clipfrac of log-ratios."""
+    ratio = logratio.exp()
+    return (-logratio).mean(), ((ratio - 1) - logratio).mean(), ((ratio - 1.0).abs() > clip_coef).float().mean()
+
+
+def explained_variance(y_pred, y_true):
+    var_y = np.var(y_true)
+    return np.nan if var_y == 0 else 1 - np.var(y_true - y_pred) / var_y
+
+
+# The update step: what loss.backward(), clip_grad_norm_ and torch.optim.Adam do, up to float rounding, written out on
+# one flat parameter tensor: elementwise work on one tensor instead of one per layer, and one graph to compile.
+def flatten_parameters(module):
+    """Move every parameter into one contiguous tensor, returned; the parameters become views into it."""
+    params = list(module.parameters())
+    flat = torch.cat([p.detach().reshape(-1) for p in params])
+    offset = 0
+    for p in params:
+        p.data = flat[offset:offset + p.numel()].view_as(p)
+        offset += p.numel()
+    return flat
+
+
+def clip_grad_norm(grad, max_norm):
+    """`grad` scaled as torch.nn.utils.clip_grad_norm_ scales it (a new tensor)."""
+    return grad * torch.clamp(max_norm / (torch.linalg.vector_norm(grad) + 1e-6), max=1.0)
+
+
+def adam_state(flat_params):
+    """Adam's step count (float64: bias corrections in double, as torch.optim.Adam) and moment estimates."""
+    return {"step": torch.zeros((), dtype=torch.float64, device=flat_params.device),
+            "exp_avg": torch.zeros_like(flat_params), "exp_avg_sq": torch.zeros_like(flat_params)}
+
+
+def adam_step(flat_params, grad, adam, lr, betas=(0.9, 0.999), eps=1e-5):
+    """torch.optim.Adam's update of `flat_params` in place (eps 1e-5: CleanRL's)."""
+    adam["step"] += 1
+    adam["exp_avg"].lerp_(grad, 1 - betas[0])
+    adam["exp_avg_sq"].mul_(betas[1]).addcmul_(grad, grad, value=1 - betas[1])
+    denom = (adam["exp_avg_sq"].sqrt() / (1 - betas[1] ** adam["step"]).sqrt()).add_(eps)
+    flat_params.sub_(adam["exp_avg"] / denom * (lr / (1 - betas[0] ** adam["step"])))
+
+
+class FlatAdam:
+    """The optimizer: torch.optim.Adam with torch.nn.utils.clip_grad_norm_, up to float rounding, on one flat tensor
+    holding every parameter of `module` (the functions above). `step(loss, lr, max_grad_norm)` is CleanRL's
+    optimizer.zero_grad(), loss.backward(), clip_grad_norm_ and optimizer.step(); `state` is Adam's, checkpointed."""
+
+    def __init__(self, module, betas=(0.9, 0.999), eps=1e-8):
+        self.params = list(module.parameters())
+        self.flat_params = flatten_parameters(module)
+        self.state, self.betas, self.eps = adam_state(self.flat_params), betas, eps
+
+    def step(self, loss, lr, max_grad_norm):
+        grad = torch.cat([g.view(-1) for g in torch.autograd.grad(loss, self.params)])  # backward, one flat gradient
+        with torch.no_grad():
+            adam_step(self.flat_params, clip_grad_norm(grad, max_grad_norm), self.state, lr, self.betas, self.eps)
+
+
+def train(args):
+    """One training run of `args` (checked by `check_args`), or the rest of the run of `args.resume`;
+    returns its run folder's name."""
+    run = Run(args)  # the run's folder, its checkpoints, logs and signals; on a resume, the checkpoint's
+    if run.done:  # finished, or at its --stop-after already
+        return run.name
+
+    # TRY NOT TO MODIFY: seeding
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    torch.backends.cudnn.deterministic = args.torch_deterministic
+    torch.set_num_threads(1)  # one intra-op thread: on 2 cores more ran slower, and it never fights the simulator
+    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
+
+    envs = make_envs(args.env_id, args.num_envs, run.reset_seed, device, args.engine)
+    writer = run.open_writer()
+    obs_dim, action_dim = envs.obs_dim, envs.action_dim
+    agent = Agent(obs_dim, action_dim, args.dist, args.rpo_alpha, args.hidden).to(device)
+    optimizer = FlatAdam(agent, eps=1e-5)  # torch.optim.Adam with CleanRL's eps, on one flat tensor
+
+    def update_step(minibatch, lr):
+        """One minibatch: the PPO loss and the optimizer's step; returns loss terms and log-ratios."""
+        loss, losses, logratio = ppo_loss(agent, *minibatch, args)
+        optimizer.step(loss, lr, args.max_grad_norm)  # zero_grad, backward, clip_grad_norm_ and step
+        return losses, logratio
+
+    update_step = compile_step(update_step, args.compile)  # one compiled graph, or eager: a line says which
+
+    # Rollout storage, on the simulation's device
+    obs = torch.zeros((args.num_steps, args.num_envs, obs_dim), device=device)
+    actions = torch.zeros((args.num_steps, args.num_envs, action_dim), device=device)
+    rewards = torch.zeros((args.num_steps, args.num_envs), device=device)
+    dones = torch.zeros((args.num_steps, args.num_envs), dtype=torch.bool, device=device)
+    ended = torch.zeros((3, args.num_steps), device=device)  # per step: episodes ended, their returns, lengths
+
+    # TRY NOT TO MODIFY: start the game
+    global_step = run.start(agent, optimizer)  # a resume restores all before the reset
+    next_obs = envs.reset()
+    with run:  # the logs are closed on disk whatever ends the run
+        for iteration in run.iterations():  # to --stop-after; SIGTERM or SIGINT: to the end of this iteration
+            # Annealing the rate if instructed to do so.
+            frac = 1.0 - (iteration - 1.0) / args.num_iterations
+            lr_now = frac * args.learning_rate if args.anneal_lr else args.learning_rate
+
+            with torch.inference_mode():
+                for step in range(args.num_steps):
+                    obs[step] = next_obs
+                    actions[step] = agent.get_dist(next_obs).sample()  # raw: the task clamps it
+                    next_obs, rewards[step], dones[step], (episode_return, episode_length) = envs.step(actions[step])
+                    ended[:, step] = torch.stack([dones[step].sum(), (episode_return * dones[step]).sum(),
+                                                  (episode_length * dones[step]).sum()])
+            for step, (count, returns_sum, lengths_sum) in enumerate(ended.T.tolist()):  # one host sync
+                if count:
+                    step_of = global_step + (step + 1) * args.num_envs
+                    writer.add_scalar("charts/episodic_return", returns_sum / count, step_of)
+                    writer.add_scalar("charts/episodic_length", lengths_sum / count, step_of)
+                    run.recent_returns.append(returns_sum / count)
+            global_step += args.num_steps * args.num_envs
+
+            # The policy did not change during the rollout: log-probabilities and values in one batch
+            b_obs, b_actions = obs.view(-1, obs_dim), actions.view(-1, action_dim)
+            with torch.no_grad():
+                b_logprobs = agent.get_dist(b_obs).log_prob(b_actions).sum(1)
+                values = agent.get_value(b_obs).view(args.num_steps, args.num_envs)
+                next_value = agent.get_value(next_obs).view(-1)
+
+            # the other scripts' GAE: every done (timeouts too) ends the return, as in both reference trainers
+            values, no_truncation = values.cpu().numpy(), np.zeros((args.num_steps, args.num_envs), dtype=bool)
+            advantages, returns = compute_gae(rewards.cpu().numpy(), values, dones.cpu().numpy(), no_truncation,
+                                              no_truncation, next_value.cpu().numpy(), args.gamma, args.gae_lambda)
+            b_advantages = torch.from_numpy(advantages.reshape(-1)).to(device)
+            b_returns = torch.from_numpy(returns.reshape(-1)).to(device)
+            b_values = torch.from_numpy(values.reshape(-1)).to(device)
+
+            # Optimizing the policy and value network
+            mb_losses, mb_logratios = [], []
+            lr = torch.tensor(lr_now, dtype=torch.float64, device=device)  # a tensor: one graph for every rate
+            for epoch in range(args.update_epochs):
+                # one gather per epoch; the minibatches are then contiguous slices
+                b_inds = torch.randperm(args.batch_size, device=device)
+                batch = [t[b_inds] for t in (b_obs, b_actions, b_logprobs, b_advantages, b_returns, b_values)]
+                for start in range(0, args.batch_size, args.minibatch_size):
+                    minibatch = [t[start:start + args.minibatch_size] for t in batch]
+                    losses, logratio = update_step(minibatch, lr)
+                    mb_losses.append(losses)
+                    mb_logratios.append(logratio)
+                # CleanRL's early stop: the last minibatch's approx_kl
+                if args.target_kl is not None and ratio_stats(logratio, args.clip_coef)[1] > args.target_kl:
+                    break
+
+            # the iteration's means over its minibatches (equal in size: the mean of all their samples), one sync
+            value_loss, policy_loss, entropy = torch.stack(mb_losses).mean(0).tolist()
+            old_approx_kl, approx_kl, clipfrac = torch.stack(
+                ratio_stats(torch.cat(mb_logratios), args.clip_coef)).tolist()
+            # logged, checked finite, checkpointed (every --checkpoint-every, at a signal and at the end), reported
+            run.end_iteration(iteration, global_step, lr_now, {
+                "charts/learning_rate": lr_now, "charts/rpo_alpha": agent.rpo_alpha,
+                "losses/value_loss": value_loss, "losses/policy_loss": policy_loss, "losses/entropy": entropy,
+                "losses/old_approx_kl": old_approx_kl, "losses/approx_kl": approx_kl, "losses/clipfrac": clipfrac,
+                "losses/explained_variance": explained_variance(values, returns)})
+        run.finish()  # model.pt, the evaluation and the closing line; after a signal, exit EXIT_INTERRUPTED instead
+    return run.name
+
+
+# ======================================================================================================================
+# Above: all of PPO and RPO on batched worlds. Below: the machinery that is not the algorithm (the tasks' physics,
+# argument checks and --resume's merging, the run folder with its checkpoints, signals and logs, evaluation), and last
+# the entry point.
+# ======================================================================================================================
+# The tasks: IsaacGym's Cartpole and BallBalance rebuilt as batched MuJoCo worlds (the spec: docs/batched.md)
+
+
 def simulator(env_id, engine, on_gpu):
     """The engine that runs: "auto" is mujoco_warp on a GPU and, on the CPU, the faster simulator for the task
     (warp for Cartpole, MuJoCo's C step for BallBalance)."""
@@ -384,297 +640,6 @@ class BallBalance(BatchedTask):
 TASKS = {"Cartpole": Cartpole, "BallBalance": BallBalance}
 
 
-def layer_init(layer, std=np.sqrt(2), bias_const=0.0):
-    torch.nn.init.orthogonal_(layer.weight, std)
-    torch.nn.init.constant_(layer.bias, bias_const)
-    return layer
-
-
-class Agent(nn.Module):
-    def __init__(self, obs_dim, action_dim, dist="normal", rpo_alpha=0.0, hidden=64):
-        super().__init__()
-        self.dist = DISTRIBUTIONS[dist]
-        self.rpo_alpha = rpo_alpha
-        self.critic = nn.Sequential(layer_init(nn.Linear(obs_dim, hidden)), nn.Tanh(),
-                                    layer_init(nn.Linear(hidden, hidden)), nn.Tanh(),
-                                    layer_init(nn.Linear(hidden, 1), std=1.0))
-        self.actor_mean = nn.Sequential(layer_init(nn.Linear(obs_dim, hidden)), nn.Tanh(),
-                                        layer_init(nn.Linear(hidden, hidden)), nn.Tanh(),
-                                        layer_init(nn.Linear(hidden, action_dim), std=0.01))
-        self.actor_logstd = nn.Parameter(torch.zeros(1, action_dim))
-
-    def get_value(self, x):
-        return self.critic(x)
-
-    def get_dist(self, x, perturb=False):
-        """The action distribution at x; with `perturb`, RPO's: location + z, z ~ U(-alpha, alpha)."""
-        loc = self.actor_mean(x)
-        if perturb and self.rpo_alpha > 0:  # RPO: perturb the mean in the update, a fresh z per sample and dimension
-            # alpha scales a U(-1, 1) draw (rather than being its bound) so that torch.compile can keep it a variable
-            loc = loc + torch.empty_like(loc).uniform_(-1.0, 1.0) * self.rpo_alpha
-        # validate_args=False: no argument checks on the hot path
-        return self.dist(loc, self.actor_logstd.exp().expand_as(loc), validate_args=False)
-
-    def get_action_and_value(self, x, action=None):
-        """Without `action` (rollout): sample the unperturbed policy. With it (update): RPO perturbs."""
-        probs = self.get_dist(x, perturb=action is not None)
-        if action is None:
-            action = probs.sample()
-        return action, probs.log_prob(action).sum(1), probs.entropy().sum(1), self.critic(x)
-
-    def numpy_policy(self):
-        """The rollout's policy, unperturbed, as a numpy function (obs, noise) -> loc + scale * noise of the current
-        weights: Normal, Laplace and Gumbel are location-scale families, so with standard noise it samples. Numpy,
-        as the rollout acts on one observation a step, where torch's per-call overhead costs more than the MLP."""
-        layers = [(m.weight.detach().cpu().numpy().T, m.bias.detach().cpu().numpy())
-                  for m in self.actor_mean if isinstance(m, nn.Linear)]
-        scale = self.actor_logstd.detach().exp().cpu().numpy()
-
-        def act(x, noise):
-            for w, b in layers[:-1]:
-                x = np.tanh(x @ w + b)
-            return x @ layers[-1][0] + layers[-1][1] + scale * noise
-
-        return act
-
-
-def compute_gae(rewards, values, terminations, truncations, final_values, next_value, gamma, gae_lambda,
-                bootstrap_truncated=False):
-    """Generalized advantage estimation over a rollout of shape (num_steps, num_envs); returns (advantages, returns).
-    Step t's successor value is values[t + 1] (next_value after the last step), unless step t ended its episode:
-    then 0 after a termination, and after a truncation 0 too (the paper's implementation) or, with
-    `bootstrap_truncated`, final_values[t], the value of the episode's final observation."""
-    dones = terminations | truncations
-    successor = np.concatenate([values[1:], next_value[None]])
-    bootstrap = truncations & ~terminations if bootstrap_truncated else np.zeros_like(dones)
-    successor = np.where(dones, np.where(bootstrap, final_values, 0.0), successor)
-    deltas = rewards + gamma * successor - values
-    decay = gamma * gae_lambda * (1.0 - dones)
-    advantages = np.zeros_like(rewards)
-    lastgaelam = np.zeros_like(rewards[0])
-    for t in reversed(range(rewards.shape[0])):
-        lastgaelam = advantages[t] = deltas[t] + decay[t] * lastgaelam
-    return advantages, advantages + values
-
-
-def ppo_loss(agent, mb_obs, mb_actions, mb_logprobs, mb_advantages, mb_returns, mb_values, args):
-    """The PPO loss of one minibatch and its diagnostics (CleanRL's ppo_continuous_action)."""
-    _, newlogprob, entropy, newvalue = agent.get_action_and_value(mb_obs, mb_actions)
-    logratio = newlogprob - mb_logprobs
-    ratio = logratio.exp()
-    if args.norm_adv:
-        mb_advantages = (mb_advantages - mb_advantages.mean()) / (mb_advantages.std() + 1e-8)
-    # Policy loss
-    pg_loss1 = -mb_advantages * ratio
-    pg_loss2 = -mb_advantages * torch.clamp(ratio, 1 - args.clip_coef, 1 + args.clip_coef)
-    pg_loss = torch.max(pg_loss1, pg_loss2).mean()
-    # Value loss
-    newvalue = newvalue.view(-1)
-    if args.clip_vloss:
-        v_loss_unclipped = (newvalue - mb_returns) ** 2
-        v_clipped = mb_values + torch.clamp(newvalue - mb_values, -args.clip_coef, args.clip_coef)
-        v_loss_clipped = (v_clipped - mb_returns) ** 2
-        v_loss = 0.5 * torch.max(v_loss_unclipped, v_loss_clipped).mean()
-    else:
-        v_loss = 0.5 * ((newvalue - mb_returns) ** 2).mean()
-    entropy_loss = entropy.mean()
-    loss = pg_loss - args.ent_coef * entropy_loss + v_loss * args.vf_coef
-    return loss, torch.stack([v_loss, pg_loss, entropy_loss]).detach(), logratio.detach()
-
-
-def ratio_stats(logratio, clip_coef):
-    """old_approx_kl, approx_kl (http://joschu.net/blog/kl-approx.html) and clipfrac of log-ratios."""
-    ratio = logratio.exp()
-    return (-logratio).mean(), ((ratio - 1) - logratio).mean(), ((ratio - 1.0).abs() > clip_coef).float().mean()
-
-
-def explained_variance(y_pred, y_true):
-    var_y = np.var(y_true)
-    return np.nan if var_y == 0 else 1 - np.var(y_true - y_pred) / var_y
-
-
-# The update step: what loss.backward(), clip_grad_norm_ and torch.optim.Adam do, up to float rounding, written out on
-# one flat parameter tensor: elementwise work on one tensor instead of one per layer, and one graph to compile.
-def flatten_parameters(module):
-    """Move every parameter into one contiguous tensor, returned; the parameters become views into it."""
-    params = list(module.parameters())
-    flat = torch.cat([p.detach().reshape(-1) for p in params])
-    offset = 0
-    for p in params:
-        p.data = flat[offset:offset + p.numel()].view_as(p)
-        offset += p.numel()
-    return flat
-
-
-def clip_grad_norm(grad, max_norm):
-    """`grad` scaled as torch.nn.utils.clip_grad_norm_ scales it (a new tensor)."""
-    return grad * torch.clamp(max_norm / (torch.linalg.vector_norm(grad) + 1e-6), max=1.0)
-
-
-def adam_state(flat_params):
-    """Adam's step count (float64: bias corrections in double, as torch.optim.Adam) and moment estimates."""
-    return {"step": torch.zeros((), dtype=torch.float64, device=flat_params.device),
-            "exp_avg": torch.zeros_like(flat_params), "exp_avg_sq": torch.zeros_like(flat_params)}
-
-
-def adam_step(flat_params, grad, adam, lr, betas=(0.9, 0.999), eps=1e-5):
-    """torch.optim.Adam's update of `flat_params` in place (eps 1e-5: CleanRL's)."""
-    adam["step"] += 1
-    adam["exp_avg"].lerp_(grad, 1 - betas[0])
-    adam["exp_avg_sq"].mul_(betas[1]).addcmul_(grad, grad, value=1 - betas[1])
-    denom = (adam["exp_avg_sq"].sqrt() / (1 - betas[1] ** adam["step"]).sqrt()).add_(eps)
-    flat_params.sub_(adam["exp_avg"] / denom * (lr / (1 - betas[0] ** adam["step"])))
-
-
-def train(args):
-    """One training run of `args` (checked by `check_args`), or the rest of the run of `args.resume`;
-    returns its run folder's name."""
-    run = Run(args)  # the run's folder; on a resume, the checkpoint's
-    if run.done:  # finished, or at its --stop-after already
-        return run.name
-
-    # TRY NOT TO MODIFY: seeding
-    random.seed(args.seed)
-    np.random.seed(args.seed)
-    torch.manual_seed(args.seed)
-    torch.backends.cudnn.deterministic = args.torch_deterministic
-    torch.set_num_threads(1)  # one intra-op thread: on 2 cores more ran slower, and it never fights the simulator
-    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
-
-    envs = make_envs(args.env_id, args.num_envs, run.reset_seed, device, args.engine)
-    writer = run.open_writer()
-    obs_dim, action_dim = envs.obs_dim, envs.action_dim
-    agent = Agent(obs_dim, action_dim, args.dist, args.rpo_alpha, args.hidden).to(device)
-    flat_params = flatten_parameters(agent)
-    params = list(agent.parameters())
-    adam = adam_state(flat_params)
-    lr_now = args.learning_rate
-
-    def update_step(minibatch, lr):
-        """One minibatch: the PPO loss's gradient, its norm clipped, an Adam step; returns loss terms and log-ratios."""
-        loss, losses, logratio = ppo_loss(agent, *minibatch, args)
-        grad = torch.cat([g.view(-1) for g in torch.autograd.grad(loss, params)])
-        with torch.no_grad():
-            adam_step(flat_params, clip_grad_norm(grad, args.max_grad_norm), adam, lr)
-        return losses, logratio
-
-    update_step = compile_step(update_step, args.compile)  # one compiled graph, or eager: a line says which
-
-    # Rollout storage, on the simulation's device
-    obs = torch.zeros((args.num_steps, args.num_envs, obs_dim), device=device)
-    actions = torch.zeros((args.num_steps, args.num_envs, action_dim), device=device)
-    rewards = torch.zeros((args.num_steps, args.num_envs), device=device)
-    dones = torch.zeros((args.num_steps, args.num_envs), dtype=torch.bool, device=device)
-    ended = torch.zeros((3, args.num_steps), device=device)  # per step: episodes ended, their returns, lengths
-
-    # TRY NOT TO MODIFY: start the game
-    stop = run.catch_signals()  # SIGTERM / SIGINT: finish the step, write the checkpoint, exit with EXIT_INTERRUPTED
-    if run.checkpoint is not None:
-        lr_now = restore_training(run.checkpoint, agent, adam)
-    state = snapshot()  # what a checkpoint holds besides the agent and Adam
-    next_obs = envs.reset()
-    run.start(agent, adam, state, lr_now)
-    global_step = start_step = run.global_step
-    start_time, recent_returns = time.time(), deque(maxlen=10)
-    try:
-        for iteration in range(run.start_iteration, run.last_iteration + 1):  # --stop-after may end it early
-            iteration_start_step = global_step
-            # Annealing the rate if instructed to do so.
-            frac = 1.0 - (iteration - 1.0) / args.num_iterations
-            lr_now = frac * args.learning_rate if args.anneal_lr else args.learning_rate
-
-            with torch.inference_mode():
-                for step in range(args.num_steps):
-                    obs[step] = next_obs
-                    actions[step] = agent.get_dist(next_obs).sample()  # raw: the task clamps it
-                    next_obs, rewards[step], dones[step], (episode_return, episode_length) = envs.step(actions[step])
-                    ended[:, step] = torch.stack([dones[step].sum(), (episode_return * dones[step]).sum(),
-                                                  (episode_length * dones[step]).sum()])
-                    if stop:
-                        break
-            if stop:  # the agent is as it was before this rollout: checkpoint the state of then
-                run.save(iteration - 1, iteration_start_step, state, lr_now)
-                break
-            for step, (count, returns_sum, lengths_sum) in enumerate(ended.T.tolist()):  # one host sync
-                if count:
-                    step_of = global_step + (step + 1) * args.num_envs
-                    writer.add_scalar("charts/episodic_return", returns_sum / count, step_of)
-                    writer.add_scalar("charts/episodic_length", lengths_sum / count, step_of)
-                    recent_returns.append(returns_sum / count)
-            global_step += args.num_steps * args.num_envs
-
-            # The policy did not change during the rollout: log-probabilities and values in one batch
-            b_obs, b_actions = obs.view(-1, obs_dim), actions.view(-1, action_dim)
-            with torch.no_grad():
-                b_logprobs = agent.get_dist(b_obs).log_prob(b_actions).sum(1)
-                values = agent.get_value(b_obs).view(args.num_steps, args.num_envs)
-                next_value = agent.get_value(next_obs).view(-1)
-
-            # the other scripts' GAE: every done (timeouts too) ends the return, as in both reference trainers
-            values, no_truncation = values.cpu().numpy(), np.zeros((args.num_steps, args.num_envs), dtype=bool)
-            advantages, returns = compute_gae(rewards.cpu().numpy(), values, dones.cpu().numpy(), no_truncation,
-                                              no_truncation, next_value.cpu().numpy(), args.gamma, args.gae_lambda)
-            b_advantages = torch.from_numpy(advantages.reshape(-1)).to(device)
-            b_returns = torch.from_numpy(returns.reshape(-1)).to(device)
-            b_values = torch.from_numpy(values.reshape(-1)).to(device)
-
-            # Optimizing the policy and value network
-            mb_losses, mb_logratios = [], []
-            lr = torch.tensor(lr_now, dtype=torch.float64, device=device)  # a tensor: one graph for every rate
-            for epoch in range(args.update_epochs):
-                # one gather per epoch; the minibatches are then contiguous slices
-                b_inds = torch.randperm(args.batch_size, device=device)
-                batch = [t[b_inds] for t in (b_obs, b_actions, b_logprobs, b_advantages, b_returns, b_values)]
-                for start in range(0, args.batch_size, args.minibatch_size):
-                    minibatch = [t[start:start + args.minibatch_size] for t in batch]
-                    losses, logratio = update_step(minibatch, lr)
-                    mb_losses.append(losses)
-                    mb_logratios.append(logratio)
-                # CleanRL's early stop: the last minibatch's approx_kl
-                if args.target_kl is not None and ratio_stats(logratio, args.clip_coef)[1] > args.target_kl:
-                    break
-
-            # the iteration's means over its minibatches, and whether the parameters are finite, with one host sync
-            value_loss, policy_loss, entropy, finite_params = torch.cat(
-                [torch.stack(mb_losses).mean(0), flat_params.isfinite().all().view(1)]).tolist()
-            # minibatches are equal in size: the mean of their means is the mean over all their samples
-            old_approx_kl, approx_kl, clipfrac = torch.stack(
-                ratio_stats(torch.cat(mb_logratios), args.clip_coef)).tolist()
-            if not (finite_params and np.isfinite([value_loss, policy_loss, entropy]).all()):
-                raise FloatingPointError(
-                    f"non-finite loss or parameters at iteration {iteration} (global step {global_step}): value "
-                    f"{value_loss}, policy {policy_loss}, entropy {entropy}; the last good checkpoint, kept, is "
-                    f"{run.checkpoint_path} (iteration {run.last_checkpoint})")
-            sps = int((global_step - start_step) / (time.time() - start_time))
-            for tag, value in {"charts/learning_rate": lr_now, "charts/rpo_alpha": agent.rpo_alpha,
-                               "losses/value_loss": value_loss, "losses/policy_loss": policy_loss,
-                               "losses/entropy": entropy, "losses/old_approx_kl": old_approx_kl,
-                               "losses/approx_kl": approx_kl, "losses/clipfrac": clipfrac,
-                               "losses/explained_variance": explained_variance(values, returns),
-                               "charts/SPS": sps}.items():
-                writer.add_scalar(tag, value, global_step)
-
-            state = snapshot()
-            periodic = args.checkpoint_every and iteration % args.checkpoint_every == 0
-            if stop or periodic or iteration == run.last_iteration:
-                run.save(iteration, global_step, state, lr_now)
-            run.report_progress(iteration, global_step, sps, recent_returns)
-            if stop:
-                break
-
-        if not stop:  # the run's end; a signal here leaves it unfinished, and --resume does the end again
-            run.finish(global_step, state, lr_now, recent_returns)
-    finally:  # what was logged stays on disk, whatever ended the run
-        run.close()
-    if stop:
-        run.exit_interrupted()
-    return run.name
-
-
-# ======================================================================================================================
-# Above: all of PPO and RPO on batched worlds. Below: the machinery that is not the algorithm (argument checks and
-# --resume's merging, the run folder with its checkpoints, signals and logs, evaluation), and last the entry point.
-# ======================================================================================================================
 EXIT_INTERRUPTED = 75  # the exit status of a run stopped by SIGTERM/SIGINT after its checkpoint (EX_TEMPFAIL)
 # the closing line's statistic
 RECENT_RETURNS = "the mean of the last {} logged returns (each a step's mean over the episodes that ended there)"
@@ -803,12 +768,14 @@ def compile_step(update_step, enabled):
 
 
 class Run:
-    """A run's folder and what it writes there (TensorBoard events, checkpoint.pt, model.pt), and the signals that
-    stop it. --resume continues the checkpoint's folder on the same step axis, with new episodes (simulators'
+    """A run's folder and what it writes there (TensorBoard events, checkpoint.pt, status.json, model.pt), its
+    progress, and the signals that stop it: `train` calls start, iterations, end_iteration and finish, inside
+    `with run:`. --resume continues the checkpoint's folder on the same step axis, with new episodes (simulators'
     states are not in checkpoints) seeded by (seed, iteration)."""
 
     def __init__(self, args):
-        self.args, self.stop, self.handlers, self.bar = args, [], {}, None
+        self.args, self.stop, self.handlers, self.bar, self.envs = args, [], {}, None, None
+        self.recent_returns = deque(maxlen=10)  # of the progress and the closing line
         self.checkpoint = load_file(checkpoint_file(args.resume)) if args.resume else None
         if self.checkpoint is None:
             name = f"{args.env_id.replace('/', '-')}__{args.exp_name}__{args.seed}__{int(time.time())}"
@@ -857,32 +824,65 @@ class Run:
             self.writer.flush()
         return self.writer
 
-    def catch_signals(self):
-        """From now on a SIGTERM or SIGINT is appended to the list returned: the loop finishes its step, writes the
-        checkpoint and stops. A second one (a hung env step, say) exits at once, the last checkpoint kept."""
+    def start(self, agent, optimizer):
+        """Training starts: SIGTERM and SIGINT are caught from now on; a resume puts back the agent, the optimizer
+        and the random-number generators (before the worlds reset); a new run writes its first checkpoint (or exits
+        in one line). Returns the global step."""
+        self.agent, self.optimizer = agent, optimizer
         if threading.current_thread() is threading.main_thread():  # only the main thread may set handlers
             self.handlers = {s: signal.signal(s, self.on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
-        return self.stop
+        self.lr = self.args.learning_rate
+        if self.checkpoint is not None:
+            self.lr = restore_training(self.checkpoint, agent, optimizer.state)
+        self.state = snapshot()  # what a checkpoint holds besides the agent and the optimizer
+        if self.checkpoint is None:
+            self.save(0, 0)
+        self.use_bar = sys.stderr.isatty()  # tqdm's bar on a terminal; without tqdm, or elsewhere, lines
+        return self.global_step
 
     def on_signal(self, signum, frame):
+        """The first SIGTERM or SIGINT stops the loop at the end of its iteration, after its checkpoint; a second
+        one (a hung env step, say) exits at once, the last checkpoint kept."""
         if self.stop:
             os.write(2, f"second signal {signum}: stopping at once, the last checkpoint is kept\n".encode())
             raise SystemExit(128 + signum)
         self.stop.append(signum)
 
-    def start(self, agent, adam, state, lr):
-        """Training starts: a new run's first checkpoint (or a one-line exit), and on a terminal tqdm's bar."""
-        self.agent, self.adam, self.start_time = agent, adam, time.time()
-        if self.checkpoint is None:
-            self.save(0, 0, state, lr)
-        self.use_bar = sys.stderr.isatty()  # tqdm's bar on a terminal; without tqdm, or elsewhere, lines
+    def iterations(self):
+        """The iterations of this piece of the schedule (to --stop-after's), none more after a signal."""
+        self.start_time, self.start_step = time.time(), self.global_step
+        for iteration in range(self.start_iteration, self.last_iteration + 1):
+            yield iteration
+            if self.stop:
+                return
 
-    def save(self, iteration, global_step, state, lr, finished=False):
-        """checkpoint.pt: the state after `iteration`, `state` the `snapshot` of when the agent last changed."""
+    def end_iteration(self, iteration, global_step, lr, scalars):
+        """An iteration's end: its scalars and steps/s logged; the losses and parameters checked finite (or the
+        run stops, its last good checkpoint kept); a checkpoint every --checkpoint-every iterations, at a signal and
+        at the last iteration; the progress reported."""
+        finite_params = self.optimizer.flat_params.isfinite().all().item()
+        losses = [scalars[f"losses/{term}"] for term in ("value_loss", "policy_loss", "entropy")]
+        if not (finite_params and np.isfinite(losses).all()):
+            raise FloatingPointError(
+                f"non-finite loss or parameters at iteration {iteration} (global step {global_step}): value "
+                f"{losses[0]}, policy {losses[1]}, entropy {losses[2]}; the last good checkpoint, kept, is "
+                f"{self.checkpoint_path} (iteration {self.last_checkpoint})")
+        sps = int((global_step - self.start_step) / (time.time() - self.start_time))
+        for tag, value in {**scalars, "charts/SPS": sps}.items():
+            self.writer.add_scalar(tag, value, global_step)
+        self.global_step, self.lr, self.state = global_step, lr, snapshot()
+        periodic = self.args.checkpoint_every and iteration % self.args.checkpoint_every == 0
+        if self.stop or periodic or iteration == self.last_iteration:
+            self.save(iteration, global_step)
+        self.report_progress(iteration, global_step, sps)
+
+    def save(self, iteration, global_step, finished=False):
+        """checkpoint.pt: the state after `iteration` (the agent, the optimizer and the last `snapshot`)."""
         try:
             save_atomically({"args": vars(self.args), "iteration": iteration, "global_step": global_step,
-                             "finished": finished, "learning_rate": lr, "rpo_alpha": self.agent.rpo_alpha,
-                             "agent": self.agent.state_dict(), "adam": self.adam, **state}, self.checkpoint_path)
+                             "finished": finished, "learning_rate": self.lr, "rpo_alpha": self.agent.rpo_alpha,
+                             "agent": self.agent.state_dict(), "adam": self.optimizer.state, **self.state},
+                            self.checkpoint_path)
             self.last_checkpoint = iteration
             self.write_status(iteration, global_step, finished)
         except Exception as e:
@@ -905,14 +905,14 @@ class Run:
             json.dump(status, f, indent=1, default=str)
         os.replace(f"{path}.tmp", path)
 
-    def report_progress(self, iteration, global_step, sps, recent_returns):
+    def report_progress(self, iteration, global_step, sps):
         """The bar's step, steps/s and recent return; without a bar, a line every 10 iterations and at the end."""
-        recent, n = f"{np.mean(recent_returns):.1f}" if recent_returns else "-", self.last_iteration
+        recent, n = f"{np.mean(self.recent_returns):.1f}" if self.recent_returns else "-", self.last_iteration
         if self.bar is None and self.use_bar:  # after the first iteration: the lines of its start stand above the bar
             with contextlib.suppress(ImportError):
                 from tqdm import tqdm
 
-                self.bar = tqdm(total=n * self.args.batch_size, initial=self.global_step, unit="step",
+                self.bar = tqdm(total=n * self.args.batch_size, initial=self.start_step, unit="step",
                                 unit_scale=True, dynamic_ncols=True)
             self.use_bar = self.bar is not None
         if self.bar is not None:
@@ -923,13 +923,16 @@ class Run:
             print(f"iteration {iteration}/{n} global_step={global_step} SPS={sps} return(last 10)={recent} "
                   f"left={left / 60:.1f} min", flush=True)
 
-    def finish(self, global_step, state, lr, recent_returns):
-        """The run's end: model.pt with --save-model, the evaluation, a checkpoint that says "finished", and a closing
-        line. A signal stops the evaluation, and then neither it nor "finished" is written: --resume does the end
-        again. A run that --stop-after ends short of its schedule only says where it stopped and how to go on."""
-        args, agent = self.args, self.agent
+    def finish(self):
+        """The loop's end. After a signal: a line saying how to go on, and exit EXIT_INTERRUPTED. A run that
+        --stop-after ends short of its schedule says where it stopped and how to go on. The schedule's end:
+        model.pt with --save-model, the evaluation, a checkpoint that says "finished", and a closing line; a signal
+        stops the evaluation, and then neither it nor "finished" is written: --resume does the end again."""
+        args, agent, global_step, recent_returns = self.args, self.agent, self.global_step, self.recent_returns
         if self.bar is not None:
             self.bar.close()  # the closing line below the bar
+        if self.stop:
+            self.exit_interrupted()
         logs = f"curves: tensorboard --logdir {os.path.dirname(self.dir) or '.'}"
         recent = (f"{RECENT_RETURNS.format(len(recent_returns))} {np.mean(recent_returns):.2f}" if recent_returns
                   else "no episode ended")
@@ -944,18 +947,27 @@ class Run:
                             os.path.join(self.dir, "model.pt"))
         device = agent.actor_logstd.device
         returns = evaluate(agent, args, episodes, args.seed, device, self.stop) if episodes else []
-        if not self.stop:
-            if returns:
-                self.writer.add_scalar("eval/episodic_return", np.mean(returns), global_step)
-                print(f"eval: mean return {np.mean(returns):.3f} over {episodes} episodes: "
-                      f"{' '.join(f'{r:.3f}' for r in returns)}", flush=True)
-            self.save(args.num_iterations, global_step, state, lr, finished=True)
-            print(f"finished {self.dir}: {global_step} steps, {recent}; {logs}", flush=True)
+        if self.stop:
+            self.exit_interrupted()
+        if returns:
+            self.writer.add_scalar("eval/episodic_return", np.mean(returns), global_step)
+            print(f"eval: mean return {np.mean(returns):.3f} over {episodes} episodes: "
+                  f"{' '.join(f'{r:.3f}' for r in returns)}", flush=True)
+        self.save(args.num_iterations, global_step, finished=True)
+        print(f"finished {self.dir}: {global_step} steps, {recent}; {logs}", flush=True)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exception):
+        self.close()
 
     def close(self):
         """Close the logs, so that all the run wrote is on disk, then put the signal handlers back."""
         if self.bar is not None:
             self.bar.close()
+        if self.envs is not None:
+            self.envs.close()
         self.writer.close()
         if self.args.track:
             import wandb

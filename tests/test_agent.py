@@ -6,11 +6,16 @@ import math
 import numpy as np
 import pytest
 import torch
+from torch.distributions import Beta, TanhTransform, TransformedDistribution
 
 from conftest import load_script
 
 OBS_DIM, ACT_DIM, ALPHA = 5, 3, 0.5
 EULER_GAMMA = 0.5772156649015329
+
+
+def numpy_policy(agent):
+    return load_script("rpo_continuous.py").numpy_policy(agent)
 
 
 def make_agent(dist="normal", alpha=ALPHA, seed=0):
@@ -33,7 +38,7 @@ def test_rollout_is_not_perturbed():
         mean = agent.actor_mean(x)
         assert torch.equal(agent.get_dist(x).loc, mean)
         noise = torch.randn(64, ACT_DIM)
-        action = agent.numpy_policy()(x.numpy(), noise.numpy())  # the rollout's policy
+        action = numpy_policy(agent)(x.numpy(), noise.numpy())  # the rollout's policy
         assert np.allclose(action, (mean + agent.actor_logstd.exp() * noise).numpy(), atol=1e-6)
         # sampling without an action: the log-probability is that of the unperturbed policy
         torch.manual_seed(3)
@@ -119,7 +124,7 @@ def test_rollout_noise_is_a_sample_of_the_family(dist, mean_shift, var):
     torch.manual_seed(0)
     noise = agent.dist(torch.zeros(ACT_DIM), torch.ones(ACT_DIM), validate_args=False).sample((100_000,))
     with torch.no_grad():
-        actions = torch.from_numpy(agent.numpy_policy()(x.expand(100_000, OBS_DIM).numpy(), noise.numpy()))
+        actions = torch.from_numpy(numpy_policy(agent)(x.expand(100_000, OBS_DIM).numpy(), noise.numpy()))
         loc, scale = agent.actor_mean(x)[0], agent.actor_logstd.exp()[0]
     assert torch.allclose(actions.mean(0), loc + scale * mean_shift, atol=0.03)
     assert torch.allclose(actions.var(0), scale**2 * var, rtol=0.05)
@@ -131,7 +136,7 @@ def test_numpy_policy_matches_torch():
         for p in agent.parameters():  # trained-looking weights: biases and scales away from their initial values
             p.add_(0.3 * torch.randn_like(p))
         expected = (agent.actor_mean(x) + agent.actor_logstd.exp() * noise).numpy()
-    assert np.allclose(agent.numpy_policy()(x.numpy(), noise.numpy()), expected, atol=1e-6)
+    assert np.allclose(numpy_policy(agent)(x.numpy(), noise.numpy()), expected, atol=1e-6)
 
 
 def test_flat_adam_step_equals_torch_adam_on_separate_parameters():
@@ -177,8 +182,13 @@ def changed_agents():
     nested.actor_mean = torch.nn.Sequential(nested.actor_mean[:2], nested.actor_mean[2:])
     own_module = make_agent()
     own_module.actor_mean = Actor(own_module.actor_mean)
+    squashed = make_agent()  # a tanh-squashed Normal: a distribution without loc and scale
+    squashed.get_dist = lambda x, perturb=False, get_dist=squashed.get_dist: TransformedDistribution(
+        get_dist(x, perturb), [TanhTransform(cache_size=1)])
+    beta = make_agent()  # another family: its parameters are not a location and a scale
+    beta.get_dist = lambda x, perturb=False: Beta(beta.actor_mean(x).exp(), beta.actor_logstd.exp().expand(len(x), -1))
     return {"relu": relu, "layer_norm": layer_norm, "state_dependent_scale": state_scale, "nested": nested,
-            "own_module": own_module}
+            "own_module": own_module, "tanh_squashed": squashed, "beta": beta}
 
 
 class Actor(torch.nn.Module):
@@ -192,24 +202,33 @@ class Actor(torch.nn.Module):
         return self.layers(x) + 0.1
 
 
-@pytest.mark.parametrize("change", ["relu", "layer_norm", "state_dependent_scale", "nested", "own_module"])
+CHANGES = ["relu", "layer_norm", "state_dependent_scale", "nested", "own_module", "tanh_squashed", "beta"]
+
+
+@pytest.mark.parametrize("change", CHANGES)
 def test_a_changed_actor_is_noticed_and_the_rollout_acts_through_torch(change, capsys):
-    """The rollout's numpy policy rebuilds the actor from its Linear layers with tanh between them; an Agent changed
-    otherwise must not roll out one policy while the update computes another's log-probabilities."""
+    """The rollout's numpy policy rebuilds the actor from its Linear layers with tanh between them, as a location
+    and a scale; an Agent changed otherwise (whatever its distribution) must not roll out one policy while the
+    update computes another's log-probabilities: it samples torch's get_dist(obs), said in one line once."""
     rollout_policy = load_script("rpo_continuous.py").rollout_policy
-    agent, x, noise = changed_agents()[change], torch.randn(8, OBS_DIM), torch.randn(8, ACT_DIM)
+    agent, x = changed_agents()[change], torch.randn(8, OBS_DIM)
     with torch.inference_mode():
         dist = agent.get_dist(x)
-        expected = (dist.loc + dist.scale * noise).numpy()
-        try:  # the change matters: numpy's policy is wrong, or fails
-            assert not np.allclose(agent.numpy_policy()(x.numpy(), noise.numpy()), expected, atol=1e-3)
-        except (IndexError, TypeError):
-            assert change in ("nested", "own_module")
-        for _ in range(3):  # a rollout each: its first observations, and the last rollout's
-            actions = rollout_policy(agent, [x[:2].numpy(), x.numpy()[:, None]], "cpu")(x.numpy(), noise.numpy())
-            assert np.allclose(actions, expected, atol=1e-6)
+        if hasattr(dist, "loc"):  # the change matters: numpy's policy is wrong, or fails
+            noise = torch.randn(8, ACT_DIM)
+            try:
+                wrong = numpy_policy(agent)(x.numpy(), noise.numpy())
+                assert not np.allclose(wrong, (dist.loc + dist.scale * noise).numpy(), atol=1e-3)
+            except (IndexError, TypeError):
+                assert change in ("nested", "own_module")
+        for seed in range(3):  # a rollout each: its first observations, and the last rollout's
+            policy = rollout_policy(agent, x[:2].numpy(), x.numpy()[:, None])
+            torch.manual_seed(seed)
+            actions = policy(x.numpy())
+            torch.manual_seed(seed)
+            assert np.array_equal(actions, agent.get_dist(x).sample().numpy())
     lines = capsys.readouterr().out.splitlines()
-    assert len(lines) == 1 and lines[0].startswith("rollout: acting through torch, as Agent.numpy_policy()"), lines
+    assert len(lines) == 1 and lines[0].startswith("rollout: acting through torch (agent.get_dist(obs).sample())"), lines
 
 
 @pytest.mark.parametrize("dist", ["normal", "laplace", "gumbel"])
@@ -220,22 +239,37 @@ def test_an_unchanged_actor_rolls_out_in_numpy(dist, capsys):
         for p in agent.parameters():  # trained-looking weights
             p.add_(0.3 * torch.randn_like(p))
     with torch.inference_mode():
-        policy = module.rollout_policy(agent, [x[:1].numpy(), x.numpy()[:, None]], "cpu")
-        assert policy.__qualname__ == "Agent.numpy_policy.<locals>.act"
-        expected = agent.get_dist(x).loc + agent.get_dist(x).scale * noise
-        assert np.allclose(policy(x.numpy(), noise.numpy()), expected.numpy(), atol=1e-6)
+        torch.manual_seed(1)
+        standard = agent.dist(torch.zeros(ACT_DIM), torch.ones(ACT_DIM), validate_args=False).sample((2, 8))
+        torch.manual_seed(1)  # the rollout's noise is drawn at once, the same draw: numpy acts with it step by step
+        policy = module.rollout_policy(agent, x[:1].numpy(), x.numpy().reshape(1, 8, OBS_DIM).repeat(2, 0))
+        for noise in standard:
+            expected = agent.get_dist(x).loc + agent.get_dist(x).scale * noise
+            assert np.allclose(policy(x.numpy()), expected.numpy(), atol=1e-6)
     assert capsys.readouterr().out == ""
 
 
-def test_a_copied_script_with_a_changed_actor_says_so_and_trains(tmp_path):
-    """Copying a file and changing it is this project's main use: a ReLU in the copy's actor."""
+SQUASHED = {  # a tanh-squashed Normal: no loc or scale, no closed-form entropy (the base Normal's stands in)
+    "return self.dist(loc, self.actor_logstd.exp().expand_as(loc), validate_args=False)":
+        "return torch.distributions.TransformedDistribution(self.dist(loc, self.actor_logstd.exp().expand_as(loc), "
+        "validate_args=False), [torch.distributions.TanhTransform(cache_size=1)])",
+    "probs.entropy().sum(1)": "probs.base_dist.entropy().sum(1)"}
+ACTOR = "self.actor_mean = nn.Sequential(layer_init(nn.Linear(obs_dim, hidden)), nn.Tanh(),"
+
+
+@pytest.mark.parametrize("change", ["relu", "tanh_squashed"])
+def test_a_copied_script_with_a_changed_actor_says_so_and_trains(change, tmp_path):
+    """Copying a file and changing it is this project's main use: a ReLU in the copy's actor, or a squashed
+    distribution."""
     from conftest import ROOT, SMALL, run_script
 
     source = (ROOT / "ppo_continuous.py").read_text()
-    actor = "self.actor_mean = nn.Sequential(layer_init(nn.Linear(obs_dim, hidden)), nn.Tanh(),"
-    assert source.count(actor) == 1
+    changes = {ACTOR: ACTOR.replace("nn.Tanh()", "nn.ReLU()")} if change == "relu" else SQUASHED
+    for old, new in changes.items():
+        assert source.count(old) == 1, old
+        source = source.replace(old, new)
     copy = tmp_path / "my_ppo.py"
-    copy.write_text(source.replace(actor, actor.replace("nn.Tanh()", "nn.ReLU()")))
+    copy.write_text(source)
     result = run_script("my_ppo.py", "--env-id", "Pendulum-v1", "--total-timesteps", "384", *SMALL, cwd=tmp_path,
                         path=copy)
     assert result.returncode == 0, result.stderr[-3000:]

@@ -237,14 +237,14 @@ def test_resume_restores_everything_before_the_first_reset(script, tmp_path, mon
     module = load_script(script)
     make_envs = module.make_envs
 
-    # SIGTERM during the rollout of iteration 4
+    # SIGTERM during the rollout of iteration 4: the iteration ends, its checkpoint written, and the run stops
     monkeypatch.setattr(module, "make_envs", lambda *a: sigterm_on_step(make_envs(*a), 3 * 128 + 5))
     with pytest.raises(SystemExit) as stopped:
         train_in_process(module, tmp_path, total_timesteps=8 * 128)
     assert stopped.value.code == module.EXIT_INTERRUPTED
     (run_dir,) = run_dirs(tmp_path / "runs")
     saved = checkpoint_of(run_dir)
-    assert saved["iteration"] == 3
+    assert saved["iteration"] == 4
 
     seen = {}
 

@@ -72,9 +72,10 @@ def test_train_differs_only_in_marked_changes(script):
 
 
 # the reading order above the banner; below it only the machinery
-ALGORITHM = ["Args", "make_env", "make_envs", "layer_init", "Agent", "compute_gae", "ppo_loss", "adam_step", "train"]
-MACHINERY = ["check_args", "parse_args", "Run", "load_file", "snapshot", "restore", "evaluate", "evaluate_saved",
-             "MinitaurEnv"]
+ALGORITHM = ["Args", "make_env", "make_envs", "layer_init", "Agent", "compute_gae", "ppo_loss", "adam_step", "FlatAdam",
+             "train"]
+MACHINERY = ["check_args", "parse_args", "Run", "load_file", "snapshot", "restore", "numpy_policy", "rollout_policy",
+             "evaluate", "evaluate_saved", "MinitaurEnv"]
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
@@ -99,7 +100,7 @@ def test_the_algorithm_comes_first(script):
 # the batched script shares every block that does the same job; its environments, rollout and run machinery differ
 BATCHED = "rpo_continuous_batched.py"
 BATCHED_SHARED = ["DISTRIBUTIONS", "layer_init", "Agent", "compute_gae", "ppo_loss", "ratio_stats",
-                  "explained_variance", "flatten_parameters", "clip_grad_norm", "adam_state", "adam_step",
+                  "explained_variance", "flatten_parameters", "clip_grad_norm", "adam_state", "adam_step", "FlatAdam",
                   "EXIT_INTERRUPTED", "RESUMABLE_CHANGES", "NUMPY_GLOBALS", "exit_on", "parse_args", "compile_step",
                   "checkpoint_file", "load_file", "save_atomically"]
 
@@ -112,16 +113,17 @@ def test_the_batched_script_shares_the_block(name):
 def test_the_batched_script_reads_in_the_same_order():
     text = (ROOT / BATCHED).read_text()
     tree = ast.parse(text)
-    starts = {getattr(n, "name", None): n.lineno for n in tree.body}
+    starts = {getattr(n, "name", None) or ast.unparse(getattr(n, "targets", [n])[0]): n.lineno for n in tree.body}
     banners = [i for i, line in enumerate(text.splitlines(), 1) if line.startswith("# ====")]
     assert len(banners) == 2 and banners[1] - banners[0] <= 4
-    algorithm = ["Args", "make_envs", "Cartpole", "BallBalance", "layer_init", "Agent", "compute_gae", "ppo_loss",
-                 "adam_step", "train"]
+    algorithm = ["Args", "make_envs", "layer_init", "Agent", "compute_gae", "ppo_loss", "adam_step", "FlatAdam", "train"]
     order = [starts[name] for name in algorithm]
     assert order == sorted(order) and order[-1] < banners[0]
-    assert all(starts[name] > banners[1] for name in ["check_args", "parse_args", "Run", "load_file", "snapshot",
+    # the tasks' physics is machinery too: whoever stops at the banner has read Args, the Agent, GAE, loss and update
+    assert all(starts[name] > banners[1] for name in ["simulator", "BatchedTask", "Cartpole", "BallBalance", "TASKS",
+                                                      "check_args", "parse_args", "Run", "load_file", "snapshot",
                                                       "restore_training", "evaluate", "evaluate_saved"])
-    # the Run is the others' but for what the batched worlds lack: normalization statistics, videos
+    # the Run is the others' but for what the batched worlds lack: normalization statistics, envs to restore, videos
     run = difflib.unified_diff(source_of("ppo_continuous.py", "Run"), source_of(BATCHED, "Run"), n=0, lineterm="")
     changed = [line for line in run if line[:1] in "+-" and line[:3] not in ("+++", "---")]
-    assert len(changed) <= 20 and not any("normalization" in line for line in changed if line[0] == "+")
+    assert len(changed) <= 26 and not any("normalization" in line for line in changed if line[0] == "+")
