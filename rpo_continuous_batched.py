@@ -785,8 +785,12 @@ def compile_step(update_step, enabled):
         start, hits = time.time(), counters["inductor"]["fxgraph_cache_hit"]
         try:
             result = compiled(*inputs)
-        except torch._dynamo.exc.TorchDynamoException as e:  # compiling at this call failed: nothing of it ran
-            # (the first call, or a recompile): eager from here on. An error of the compiled step itself is raised
+        except Exception as e:  # compiling at this call (the first, or a recompile) failed: eager from here on
+            # Exception, not only TorchDynamoException: compiling raises others too (FailOnRecompileLimitHit, a
+            # backend's IndexError, dynamo's own AssertionError). fullgraph compiles the whole step before it runs
+            # any of it, so a failed compile ran none of it and the eager call runs this step once. An error of the
+            # step itself (a shape error, say) fails the trace, and the eager call raises it again, eager's own:
+            # clearer than dynamo's wrapping. BaseException (Ctrl-C, a second signal's SystemExit) stops the run
             first_line = (str(e).strip().splitlines() or [""])[0]
             print(f"update step: eager, as compiling failed ({type(e).__name__}: {first_line})", flush=True)
             step = update_step

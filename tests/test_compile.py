@@ -5,7 +5,7 @@ import shutil
 
 import pytest
 
-from conftest import ONE_RUN, SMALL, metrics, read_scalars, run_dirs, run_script
+from conftest import ONE_RUN, SMALL, load_script, metrics, read_scalars, run_dirs, run_script, train_in_process
 
 DEFAULT = [flag for flag in SMALL if flag != "--no-compile"]  # SMALL on the default, compiled path
 FLAGS = ["--env-id", "Pendulum-v1", "--total-timesteps", "384", *DEFAULT]  # three iterations
@@ -148,3 +148,112 @@ def test_a_recompile_that_fails_falls_back_to_eager_and_the_run_goes_on(tmp_path
     for tag in ("losses/value_loss", "losses/policy_loss", "losses/entropy", "charts/rpo_alpha"):
         assert len(fallback[tag]) == 3, tag
         assert [v for _, v in fallback[tag]] == pytest.approx([v for _, v in eager[tag]], rel=1e-4, abs=1e-6), tag
+
+
+FIELDS = dict(total_timesteps=384, num_steps=128, num_minibatches=4, update_epochs=2)  # three iterations, in-process
+LOSSES = ("losses/value_loss", "losses/policy_loss", "losses/entropy")
+
+
+def fallback_lines(capsys):
+    """The run's "update step:" lines, and that exactly one of them is the fallback's."""
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("update step:")]
+    assert sum(line.startswith("update step: eager, as compiling failed (") for line in lines) == 1, lines
+    return lines
+
+
+def assert_eager_numbers(module, run_dir, tmp_path, tags=LOSSES):
+    """The fallback run's losses are a --no-compile run's, up to float rounding."""
+    eager_dir = train_in_process(module, tmp_path / "eager", **FIELDS, compile=False)
+    fallback, eager = metrics(read_scalars(run_dir)), metrics(read_scalars(eager_dir))
+    for tag in tags:
+        assert len(fallback[tag]) == 3, tag
+        assert [v for _, v in fallback[tag]] == pytest.approx([v for _, v in eager[tag]], rel=1e-4, abs=1e-6), tag
+
+
+def test_the_recompile_limit_falls_back_to_eager_and_the_run_goes_on(tmp_path, monkeypatch, capsys):
+    """With fullgraph=True, hitting dynamo's recompile limit raises FailOnRecompileLimitHit, a plain Exception
+    (not a TorchDynamoException): rpo_anneal's alpha change recompiles, at a limit of 1 that call and the rest run
+    eager, said in the one line, and the run goes on to the eager run's numbers."""
+    import torch
+
+    module = load_script("rpo_anneal.py")
+    monkeypatch.setattr(torch._dynamo.config, "recompile_limit", 1)  # the first graph only: its recompile fails
+    run_dir = train_in_process(module, tmp_path / "fallback", **FIELDS, compile=True)
+    lines = fallback_lines(capsys)
+    assert len(lines) == 2 and lines[0].startswith("update step: compiled in "), lines
+    assert lines[1].startswith("update step: eager, as compiling failed (FailOnRecompileLimitHit: "), lines
+    assert_eager_numbers(module, run_dir, tmp_path, LOSSES + ("charts/rpo_alpha",))
+
+
+def test_a_step_dynamo_cannot_trace_falls_back_to_eager(tmp_path, monkeypatch, capsys):
+    """An Agent changed with Python control flow on a tensor's value (.item()) cannot be one graph: the first call
+    says so in the one line and the run trains eager, as --no-compile does."""
+    module = load_script("rpo_continuous.py")
+
+    class ItemAgent(module.Agent):
+        def get_dist(self, x, perturb=False):
+            dist = super().get_dist(x, perturb)
+            if perturb and dist.loc.abs().max().item() > 1e30:  # never true: eager's numbers are the Agent's
+                raise AssertionError("unreachable")
+            return dist
+
+    monkeypatch.setattr(module, "Agent", ItemAgent)
+    run_dir = train_in_process(module, tmp_path / "fallback", **FIELDS, compile=True)
+    (line,) = fallback_lines(capsys)
+    assert line.startswith("update step: eager, as compiling failed ("), line
+    assert_eager_numbers(module, run_dir, tmp_path)
+
+
+class BackendBug(Exception):
+    """An exception type of a backend's own."""
+
+
+@pytest.mark.parametrize("error, at", [(IndexError, 1), (IndexError, 2), (BackendBug, 1), (BackendBug, 2)])
+def test_a_backend_that_raises_any_exception_falls_back_to_eager(error, at, tmp_path, monkeypatch, capsys):
+    """A backend (here dynamo's eager one, so that nothing is compiled for seconds) that raises at its first
+    compile, or at rpo_anneal's recompile as alpha changes, whatever the exception's type (an IndexError leaves
+    dynamo unwrapped): that call and the rest run eager, said in the one line, and the run goes on."""
+    import torch
+
+    module = load_script("rpo_anneal.py")
+    real_compile, compiles = torch.compile, []
+
+    def failing_backend(gm, example_inputs):
+        compiles.append(1)
+        if len(compiles) == at:
+            raise error(f"backend fails at compile {at}")
+        return gm.forward
+
+    monkeypatch.setattr(torch, "compile", lambda fn, **kwargs: real_compile(fn, **kwargs, backend=failing_backend))
+    run_dir = train_in_process(module, tmp_path / "fallback", **FIELDS, compile=True)
+    lines = fallback_lines(capsys)
+    assert len(lines) == at and lines[-1].startswith("update step: eager, as compiling failed ("), lines
+    assert f"backend fails at compile {at}" in lines[-1] or "BackendCompilerFailed" in lines[-1], lines
+    assert len(compiles) == at
+    monkeypatch.setattr(torch, "compile", real_compile)
+    assert_eager_numbers(module, run_dir, tmp_path, LOSSES + ("charts/rpo_alpha",))
+
+
+@pytest.mark.parametrize("change, error, message", [
+    ("dim", IndexError, "Dimension out of range"),
+    ("broadcast", RuntimeError, "must match the size of tensor"),
+])
+def test_an_error_of_the_step_itself_is_raised(change, error, message, tmp_path, monkeypatch, capsys):
+    """A changed Agent whose update is wrong (a shape error) fails the trace: the fallback's eager call of the same
+    minibatch raises the genuine error, as eager raises it (not dynamo's wrapping of it), and the run stops."""
+    import torch
+
+    module = load_script("rpo_continuous.py")
+
+    class BrokenAgent(module.Agent):
+        def get_dist(self, x, perturb=False):
+            dist = super().get_dist(x, perturb)
+            if perturb:  # the update only: the rollout acts as the Agent does
+                loc = dist.loc.sum(dim=5) if change == "dim" else dist.loc + torch.zeros(3, 7)
+                return self.dist(loc, dist.scale, validate_args=False)
+            return dist
+
+    monkeypatch.setattr(module, "Agent", BrokenAgent)
+    with pytest.raises(error, match=message) as raised:
+        train_in_process(module, tmp_path, **FIELDS, compile=True)
+    assert raised.type is error, raised.type  # eager's own exception
