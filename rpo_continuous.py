@@ -70,6 +70,7 @@ class Args:
     exp_name: str = os.path.basename(__file__)[: -len(".py")]  # the name of this experiment
     seed: int = 1  # seed of the experiment
     torch_deterministic: bool = True  # if toggled, `torch.backends.cudnn.deterministic=True`
+    torch_threads: int = 1  # torch's intra-op threads: 1 measured fastest here (docs/speed.md); 0: one per core
     cuda: bool = True  # if toggled, cuda is used when available (CPU otherwise)
     track: bool = False  # if toggled, this experiment is tracked with Weights and Biases
     wandb_project_name: str = "rpo"  # the wandb project name
@@ -324,7 +325,7 @@ def train(args):
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
     torch.backends.cudnn.deterministic = args.torch_deterministic
-    torch.set_num_threads(1)  # the networks are small: one intra-op thread is fastest and never fights another process
+    if args.torch_threads: torch.set_num_threads(args.torch_threads)  # 0 keeps torch's default
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
 
     envs = make_envs(args, run.video_dir)
@@ -479,8 +480,8 @@ def train(args):
 EXIT_INTERRUPTED = 75  # the exit status of a run stopped by SIGTERM/SIGINT after its checkpoint (EX_TEMPFAIL)
 RECENT_RETURNS = "the mean return of the last {} episodes"  # the statistic of the closing line
 # the flags --resume lets change: they do not change the experiment
-RESUMABLE_CHANGES = {"cuda", "engine", "track", "wandb_project_name", "wandb_entity", "capture_video", "compile",
-                     "runs_dir", "checkpoint_every", "resume", "stop_after", "save_model", "eval_episodes",
+RESUMABLE_CHANGES = {"cuda", "torch_threads", "track", "wandb_project_name", "wandb_entity", "capture_video",
+                     "compile", "runs_dir", "checkpoint_every", "resume", "stop_after", "save_model", "eval_episodes",
                      "eval_model"}
 # what torch.load(weights_only=True) may build beyond tensors and plain values: numpy's arrays, scalars and dtypes
 # (checkpoints and models hold nothing else; a file that asks for more is refused, its code never run)
@@ -557,6 +558,9 @@ def check_args(args):
     if args.stop_after is not None and args.stop_after < 1:
         sys.exit(f"error: --stop-after must be >= 1 (got {args.stop_after}); it stops the run after the iteration "
                  "that reaches that step, on the schedule of --total-timesteps")
+    if args.torch_threads < 0:
+        sys.exit(f"error: --torch-threads must be >= 0 (got {args.torch_threads}); 0 keeps torch's default (one per "
+                 "core), 1 is the measured fastest on 2 cores")
     args.batch_size = args.num_envs * args.num_steps
     if args.batch_size % args.num_minibatches:
         sys.exit(f"error: --num-minibatches {args.num_minibatches} does not divide the batch of {args.batch_size} "

@@ -71,6 +71,7 @@ class Args:
     exp_name: str = os.path.basename(__file__)[: -len(".py")]  # the name of this experiment
     seed: int = 1  # seed of the experiment
     torch_deterministic: bool = True  # if toggled, `torch.backends.cudnn.deterministic=True`
+    torch_threads: int = 1  # torch's intra-op threads: 1 measured fastest here (docs/speed.md); 0: one per core
     cuda: bool = True  # if toggled, cuda is used when available for simulation and learning (CPU otherwise)
     engine: str = "auto"  # simulator: warp (mujoco_warp), mujoco (its C step), auto (warp on a GPU, else the faster)
     track: bool = False  # if toggled, this experiment is tracked with Weights and Biases
@@ -538,7 +539,7 @@ def train(args):
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
     torch.backends.cudnn.deterministic = args.torch_deterministic
-    torch.set_num_threads(1)  # one intra-op thread: on 2 cores more ran slower, and it never fights the simulator
+    if args.torch_threads: torch.set_num_threads(args.torch_threads)  # 0 keeps torch's default
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
 
     envs = make_envs(args.env_id, args.num_envs, run.reset_seed, device, args.engine)
@@ -613,7 +614,8 @@ def train(args):
             # the other scripts' GAE: every done (timeouts too) ends the return, as in both reference trainers
             values, no_truncation = values.cpu().numpy(), np.zeros((args.num_steps, args.num_envs), dtype=bool)
             advantages, returns = compute_gae(rewards.cpu().numpy(), values, dones.cpu().numpy(), no_truncation,
-                                              no_truncation, next_value.cpu().numpy(), args.gamma, args.gae_lambda)
+                                              np.zeros_like(values), next_value.cpu().numpy(), args.gamma,
+                                              args.gae_lambda)  # final values: none, as nothing is truncated
             b_advantages = torch.from_numpy(advantages.reshape(-1)).to(device)
             b_returns = torch.from_numpy(returns.reshape(-1)).to(device)
             b_values = torch.from_numpy(values.reshape(-1)).to(device)
@@ -679,7 +681,7 @@ EXIT_INTERRUPTED = 75  # the exit status of a run stopped by SIGTERM/SIGINT afte
 # the closing line's statistic
 RECENT_RETURNS = "the mean of the last {} logged returns (each a step's mean over the episodes that ended there)"
 # the flags --resume lets change: they do not change the experiment
-RESUMABLE_CHANGES = {"cuda", "engine", "track", "wandb_project_name", "wandb_entity", "capture_video", "compile",
+RESUMABLE_CHANGES = {"cuda", "engine", "torch_threads", "track", "wandb_project_name", "wandb_entity", "compile",
                      "runs_dir", "checkpoint_every", "resume", "stop_after", "save_model", "eval_episodes",
                      "eval_model"}
 # what torch.load(weights_only=True) may build beyond tensors and plain values: numpy's arrays, scalars and dtypes
@@ -698,7 +700,8 @@ def exit_on(kinds, message):
 
 
 def check_args(args):
-    """Refuse bad settings with a one-line message, before anything is built."""
+    """Refuse bad settings with a one-line message, before anything is built; --engine auto becomes the simulator
+    that runs (and a resume that changes the simulator says so)."""
     if args.env_id not in TASKS:
         sys.exit(f"error: unknown task --env-id {args.env_id!r}; this script runs {' or '.join(TASKS)} (the other "
                  "scripts run gymnasium's ids)")
@@ -706,13 +709,21 @@ def check_args(args):
         sys.exit(f"error: unknown --engine {args.engine!r}; choose auto, warp (mujoco_warp) or mujoco (MuJoCo's C "
                  "step)")
     on_gpu = args.cuda and torch.cuda.is_available()
+    # the simulator the run so far stepped, on --resume (checkpoints from before --engine: warp); older ones say "auto"
+    stepped = load_file(checkpoint_file(args.resume))["args"].get("engine", "warp") if args.resume else None
     if args.engine == "mujoco" and on_gpu:
-        sys.exit("error: --engine mujoco steps the worlds on the CPU; add --no-cuda, or use --engine warp on the GPU")
-    if simulator(args.env_id, args.engine, on_gpu) == "warp" and importlib.util.find_spec("mujoco_warp") is None:
+        sys.exit("error: --engine mujoco steps the worlds on the CPU; add --no-cuda, or use --engine warp on the GPU"
+                 + (" (the run so far stepped mujoco, on the CPU)" if stepped == "mujoco" else ""))
+    # the engine that runs, so that the hyperparameters, status.json and checkpoints name it rather than "auto"
+    args.engine = simulator(args.env_id, args.engine, on_gpu)
+    if stepped not in (None, args.engine):  # --engine given, or "auto" saved: a resume may switch, but says so
+        print(f"resume: --engine {args.engine}, where the run so far stepped "
+              f"{'--engine auto (which simulator is not recorded)' if stepped == 'auto' else stepped}", flush=True)
+    if args.engine == "warp" and importlib.util.find_spec("mujoco_warp") is None:
         sys.exit(f"error: {args.env_id} on --engine warp (auto's choice on a GPU, and for Cartpole on the CPU) needs "
                  "mujoco-warp; fix: pip install \".[batched]\" (or pip install mujoco-warp), or --no-cuda --engine "
                  "mujoco (MuJoCo's C step on the CPU)")
-    if simulator(args.env_id, args.engine, on_gpu) == "warp":  # each mujoco-warp runs with its own minor of mujoco
+    if args.engine == "warp":  # each mujoco-warp runs with its own minor of mujoco
         warp_version, minor = importlib.metadata.version("mujoco-warp"), ".".join(mujoco.__version__.split(".")[:2])
         if ".".join(warp_version.split(".")[:2]) != minor:
             sys.exit(f"error: mujoco-warp {warp_version} with mujoco {mujoco.__version__}: they run together only at "
@@ -727,6 +738,9 @@ def check_args(args):
     if args.stop_after is not None and args.stop_after < 1:
         sys.exit(f"error: --stop-after must be >= 1 (got {args.stop_after}); it stops the run after the iteration "
                  "that reaches that step, on the schedule of --total-timesteps")
+    if args.torch_threads < 0:
+        sys.exit(f"error: --torch-threads must be >= 0 (got {args.torch_threads}); 0 keeps torch's default (one per "
+                 "core), 1 is the measured fastest on 2 cores")
     args.batch_size = args.num_envs * args.num_steps
     if args.batch_size % args.num_minibatches:
         sys.exit(f"error: --num-minibatches {args.num_minibatches} does not divide the batch of {args.batch_size} "

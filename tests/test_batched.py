@@ -5,6 +5,7 @@ PPO at alpha 0, resume."""
 import csv
 import functools
 import importlib.util
+import json
 import math
 import random
 import re
@@ -600,9 +601,60 @@ def test_bad_input_is_one_line(tmp_path):
     for flags, expected in ((["--env-id", "Ant"], "unknown task --env-id 'Ant'"),
                             (["--num-envs", "33", "--num-steps", "1"], "does not divide the batch of 33"),
                             (["--total-timesteps", "100"], "is less than one rollout"),
-                            (["--engine", "physx"], "unknown --engine 'physx'")):
+                            (["--engine", "physx"], "unknown --engine 'physx'"),
+                            (["--torch-threads", "-1"], "--torch-threads must be >= 0")):
         result = run_script(SCRIPT, *flags, cwd=tmp_path)
         assert result.returncode == 1 and expected in result.stderr and len(result.stderr.strip().splitlines()) == 1
+
+
+def test_torch_threads_sets_torch_s_intra_op_threads(tmp_path):
+    before = torch.get_num_threads()
+    try:
+        train_batched(tmp_path, engine="mujoco", torch_threads=2, total_timesteps=32 * 16)
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+
+
+def one_iteration(tmp_path, **fields):
+    """A run of one small iteration in this process; returns its run folder."""
+    return train_in_process(B, tmp_path, **{"num_envs": 8, "num_steps": 16, "num_minibatches": 2,
+                                            "update_epochs": 1, "hidden": 16, "total_timesteps": 8 * 16, **fields})
+
+
+def test_auto_is_logged_and_saved_as_the_engine_that_ran(tmp_path):
+    small = dict(cuda=False, num_envs=8, num_steps=16, total_timesteps=128)
+    assert B.check_args(B.Args(env_id="Cartpole", engine="auto", **small)).engine == "warp"
+    assert B.check_args(B.Args(env_id="BallBalance", engine="auto", **small)).engine == "mujoco"
+    run_dir = one_iteration(tmp_path, env_id="BallBalance", engine="auto")
+    assert B.load_file(run_dir / "checkpoint.pt")["args"]["engine"] == "mujoco"
+    assert json.loads((run_dir / "status.json").read_text())["args"]["engine"] == "mujoco"
+
+
+def test_a_resume_on_another_engine_says_so_before_training(tmp_path, monkeypatch, capsys):
+    run_dir = one_iteration(tmp_path, env_id="Cartpole", engine="mujoco")
+
+    def resumed(*flags):
+        capsys.readouterr()
+        monkeypatch.setattr(sys, "argv", [SCRIPT, "--resume", str(run_dir), *flags])
+        return B.parse_args().engine, [line for line in capsys.readouterr().out.splitlines() if "resume:" in line]
+
+    assert resumed() == ("mujoco", [])  # the checkpoint's engine: nothing to say
+    assert resumed("--engine", "warp") == ("warp", ["resume: --engine warp, where the run so far stepped mujoco"])
+    checkpoint = B.load_file(run_dir / "checkpoint.pt")
+    checkpoint["args"]["engine"] = "auto"  # as the checkpoints of older scripts say
+    torch.save(checkpoint, run_dir / "checkpoint.pt")
+    engine, said = resumed()
+    assert engine == "warp" and len(said) == 1 and said[0].startswith("resume: --engine warp, where the run so far "
+                                                                      "stepped --engine auto")
+    # a run that stepped mujoco (auto's choice on the CPU) is not moved to warp silently on a GPU: refused
+    checkpoint["args"]["engine"] = "mujoco"
+    torch.save(checkpoint, run_dir / "checkpoint.pt")
+    monkeypatch.setattr(B.torch.cuda, "is_available", lambda: True)
+    with pytest.raises(SystemExit) as refused:
+        resumed()
+    assert refused.value.code == ("error: --engine mujoco steps the worlds on the CPU; add --no-cuda, or use --engine "
+                                  "warp on the GPU (the run so far stepped mujoco, on the CPU)")
 
 
 def test_a_mujoco_warp_of_another_minor_version_than_mujoco_is_one_line(monkeypatch):

@@ -20,6 +20,7 @@ BAD_INPUT = [
     (["--dist", "cauchy"], "unknown --dist"),
     (["--total-timesteps", "1000"], "less than one rollout"),
     (["--num-envs", "0"], "--num-envs must be >= 1"),
+    (["--torch-threads", "-1"], "--torch-threads must be >= 0"),
 ]
 
 

@@ -2,6 +2,9 @@
 
 import dataclasses
 
+import pytest
+
+from benchmarks.common import BATCHED
 from conftest import SCRIPTS, load_script
 
 TABLE_2 = {
@@ -61,3 +64,10 @@ def test_help_lists_rpo_alpha_and_dist_first(script, capsys):
         tyro.cli(load_script(script).Args, args=["--help"])
     flags = [w for w in capsys.readouterr().out.split() if w.startswith("--") and w.strip("-") and w != "--help"]
     assert flags[:3] == ["--rpo-alpha", "--dist", "--env-id"], flags[:5]
+
+
+@pytest.mark.parametrize("name", [*SCRIPTS, BATCHED])
+def test_the_resumable_changes_are_the_script_s_flags(name):
+    """--resume's list of the flags that may change names only fields of the script's own Args."""
+    module = load_script(name)
+    assert module.RESUMABLE_CHANGES - {f.name for f in dataclasses.fields(module.Args)} == set()

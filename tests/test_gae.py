@@ -1,9 +1,12 @@
 """compute_gae against a plain per-element loop, with terminations, truncations and bootstrapping."""
 
+import ast
+
 import numpy as np
 import pytest
 
-from conftest import load_script
+from benchmarks.common import BATCHED
+from conftest import ROOT, SCRIPTS, load_script
 
 GAMMA, LAMBDA = 0.99, 0.95
 
@@ -56,3 +59,15 @@ def test_gae_by_hand():
     # a termination never bootstraps
     adv, _ = compute_gae(rewards, values, trunc, term, final, nxt, GAMMA, LAMBDA, bootstrap_truncated=True)
     assert np.isclose(adv[0, 0], 0.5)
+
+
+@pytest.mark.parametrize("name", [*SCRIPTS, BATCHED])
+def test_no_script_passes_one_variable_as_two_inputs_of_compute_gae(name):
+    """Each of compute_gae's arrays holds one thing (batched's no_truncation was once its final values too)."""
+    tree = ast.parse((ROOT / name).read_text())
+    calls = [node for node in ast.walk(tree) if isinstance(node, ast.Call)
+             and getattr(node.func, "id", None) == "compute_gae"]
+    assert calls, name
+    for call in calls:
+        names = [arg.id for arg in [*call.args, *(k.value for k in call.keywords)] if isinstance(arg, ast.Name)]
+        assert len(names) == len(set(names)), (name, call.lineno, names)

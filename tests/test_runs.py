@@ -2,8 +2,9 @@
 a seed reproduces its run, and RPO at alpha 0 is PPO."""
 
 import pytest
+import torch
 
-from conftest import SMALL, metrics, run_here, train, train_here
+from conftest import SMALL, load_script, metrics, run_here, train, train_here, train_in_process
 
 TAGS = ["charts/episodic_return", "charts/episodic_length", "charts/learning_rate", "charts/SPS",
         "charts/rpo_alpha", "losses/value_loss", "losses/policy_loss", "losses/entropy",
@@ -59,3 +60,15 @@ def test_bootstrap_truncated_changes_the_update(tmp_path, monkeypatch):
     assert plain["losses/value_loss"][-1] != boot["losses/value_loss"][-1]
 
 
+
+
+def test_torch_threads_sets_torch_s_intra_op_threads(tmp_path):
+    """--torch-threads is the run's torch.get_num_threads(); the default, 1, is the one measured fastest here."""
+    module, before = load_script("ppo_continuous.py"), torch.get_num_threads()
+    try:
+        train_in_process(module, tmp_path / "two", torch_threads=2)
+        assert torch.get_num_threads() == 2
+        train_in_process(module, tmp_path / "default")
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)

@@ -96,11 +96,12 @@ def test_the_algorithm_comes_first(script):
     assert len(perturb) == 1 and "rpo_alpha > 0" in perturb[0]
 
 
-# the batched script shares every block that does the same job; its environments, rollout and run machinery differ
+# the batched script shares every block that does the same job; its environments, rollout and run machinery differ,
+# and so do its resumable flags (--engine, no --capture-video)
 BATCHED = "rpo_continuous_batched.py"
 BATCHED_SHARED = ["DISTRIBUTIONS", "layer_init", "Agent", "compute_gae", "ppo_loss", "ratio_stats",
                   "explained_variance", "flatten_parameters", "clip_grad_norm", "adam_state", "adam_step",
-                  "EXIT_INTERRUPTED", "RESUMABLE_CHANGES", "NUMPY_GLOBALS", "exit_on", "parse_args", "compile_step",
+                  "EXIT_INTERRUPTED", "NUMPY_GLOBALS", "exit_on", "parse_args", "compile_step",
                   "checkpoint_file", "load_file", "save_atomically"]
 
 
