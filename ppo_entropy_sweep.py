@@ -70,7 +70,7 @@ class Args:
     exp_name: str = os.path.basename(__file__)[: -len(".py")]  # the name of this experiment
     seed: int = 1  # seed of the experiment
     torch_deterministic: bool = True  # if toggled, `torch.backends.cudnn.deterministic=True`
-    torch_threads: int = 1  # torch's intra-op threads: 1 measured fastest here (docs/speed.md); 0: one per core
+    torch_threads: int = 1  # torch's intra-op threads: 1 measured fastest here (docs/speed.md); 0: torch's own
     cuda: bool = True  # if toggled, cuda is used when available (CPU otherwise)
     track: bool = False  # if toggled, this experiment is tracked with Weights and Biases
     wandb_project_name: str = "rpo"  # the wandb project name
@@ -327,7 +327,7 @@ def train(args):
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
     torch.backends.cudnn.deterministic = args.torch_deterministic
-    torch.set_num_threads(args.torch_threads or torch.get_num_threads())  # --torch-threads 0: torch's default
+    torch.set_num_threads(args.torch_threads or torch.get_num_threads())  # 0: torch's own setting
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
 
     envs = make_envs(args, run.video_dir)
@@ -359,7 +359,7 @@ def train(args):
     global_step = run.start(agent, optimizer, envs, generators)  # a resume restores all before the reset
     next_obs, _ = envs.reset(seed=run.reset_seed)
     with run:  # the logs are closed on disk whatever ends the run
-        for iteration in run.iterations():  # to --stop-after; SIGTERM or SIGINT: to the end of this iteration
+        for iteration in run.iterations():  # to the schedule's end, --stop-after's, or a signal
             # Annealing the rate if instructed to do so.
             frac = 1.0 - (iteration - 1.0) / args.num_iterations
             lr_now = frac * args.learning_rate if args.anneal_lr else args.learning_rate
@@ -385,6 +385,10 @@ def train(args):
                             final_obs = np.stack(infos["final_obs"][ended]).astype(np.float32)
                             final_values[step, ended] = (
                                 agent.get_value(torch.from_numpy(final_obs).to(device)).view(-1).cpu().numpy())
+                    if run.stop:  # SIGTERM or SIGINT: stop after this env step
+                        break
+            if run.stop:  # the rollout was cut short: the checkpoint is the last whole iteration's
+                break
 
             # The policy did not change during the rollout: log-probabilities and values in one batch
             b_obs = torch.from_numpy(obs.reshape(-1, obs_dim)).to(device)
@@ -427,7 +431,7 @@ def train(args):
                 "losses/value_loss": value_loss, "losses/policy_loss": policy_loss, "losses/entropy": entropy,
                 "losses/old_approx_kl": old_approx_kl, "losses/approx_kl": approx_kl, "losses/clipfrac": clipfrac,
                 "losses/explained_variance": explained_variance(values, returns)})
-        run.finish()  # model.pt, the evaluation and the closing line; after a signal, exit EXIT_INTERRUPTED instead
+        run.finish()  # model.pt, the evaluation and the closing line; after a signal, the checkpoint and exit
     return run.name
 
 
@@ -577,6 +581,8 @@ def compile_step(update_step, enabled):
         start, hits = time.time(), counters["inductor"]["fxgraph_cache_hit"]
         try:
             result = compiled(*inputs)
+        except torch.OutOfMemoryError:  # the compiled step itself ran out of memory: not a compile failure
+            raise
         except Exception as e:  # compiling at this call (the first, or a recompile) failed: eager from here on
             # Exception, not only TorchDynamoException: compiling raises others too (FailOnRecompileLimitHit, a
             # backend's IndexError, dynamo's own AssertionError). fullgraph compiles the whole step before it runs
@@ -668,29 +674,31 @@ class Run:
         self.state = snapshot(envs, generators)  # what a checkpoint holds besides the agent and the optimizer
         if self.checkpoint is None:
             self.save(0, 0)
+        self.iteration = self.start_iteration - 1  # the last whole iteration
         self.use_bar = sys.stderr.isatty()  # tqdm's bar on a terminal; without tqdm, or elsewhere, lines
         return self.global_step
 
     def on_signal(self, signum, frame):
-        """The first SIGTERM or SIGINT stops the loop at the end of its iteration, after its checkpoint; a second
-        one (a hung env step, say) exits at once, the last checkpoint kept."""
+        """The first SIGTERM or SIGINT stops the loop after the env step or the update under way (`finish` then writes
+        the checkpoint of the last whole iteration); a second one (a hung env step, say) exits at once, the last
+        checkpoint kept."""
         if self.stop:
             os.write(2, f"second signal {signum}: stopping at once, the last checkpoint is kept\n".encode())
             raise SystemExit(128 + signum)
         self.stop.append(signum)
 
     def iterations(self):
-        """The iterations of this piece of the schedule (to --stop-after's), none more after a signal."""
+        """The iterations of this piece of the schedule (to --stop-after's), none more once a signal came."""
         self.start_time, self.start_step = time.time(), self.global_step
         for iteration in range(self.start_iteration, self.last_iteration + 1):
-            yield iteration
             if self.stop:
                 return
+            yield iteration
 
     def end_iteration(self, iteration, global_step, lr, scalars):
         """An iteration's end: its scalars and steps/s logged; the losses and parameters checked finite (or the
-        run stops, its last good checkpoint kept); a checkpoint every --checkpoint-every iterations, at a signal and
-        at the last iteration; the progress reported."""
+        run stops, its last good checkpoint kept); a checkpoint every --checkpoint-every iterations and at the last
+        one; the progress reported."""
         finite_params = self.optimizer.flat_params.isfinite().all().item()
         losses = [scalars[f"losses/{term}"] for term in ("value_loss", "policy_loss", "entropy")]
         if not (finite_params and np.isfinite(losses).all()):
@@ -701,9 +709,10 @@ class Run:
         sps = int((global_step - self.start_step) / (time.time() - self.start_time))
         for tag, value in {**scalars, "charts/SPS": sps}.items():
             self.writer.add_scalar(tag, value, global_step)
-        self.global_step, self.lr, self.state = global_step, lr, snapshot(self.envs, self.generators)
+        self.iteration, self.global_step, self.lr = iteration, global_step, lr
+        self.state = snapshot(self.envs, self.generators)
         periodic = self.args.checkpoint_every and iteration % self.args.checkpoint_every == 0
-        if self.stop or periodic or iteration == self.last_iteration:
+        if periodic or iteration == self.last_iteration:
             self.save(iteration, global_step)
         self.report_progress(iteration, global_step, sps)
 
@@ -755,7 +764,7 @@ class Run:
                   f"left={left / 60:.1f} min", flush=True)
 
     def finish(self):
-        """The loop's end. After a signal: a line saying how to go on, and exit EXIT_INTERRUPTED. A run that
+        """The loop's end. After a signal: the checkpoint, a line saying how to go on, exit EXIT_INTERRUPTED. A run that
         --stop-after ends short of its schedule says where it stopped and how to go on. The schedule's end:
         model.pt with --save-model, the evaluation, a checkpoint that says "finished", and a closing line; a signal
         stops the evaluation, and then neither it nor "finished" is written: --resume does the end again."""
@@ -813,7 +822,9 @@ class Run:
             signal.signal(s, handler)
 
     def exit_interrupted(self):
-        """A run stopped by a signal says how to continue, and exits with EXIT_INTERRUPTED."""
+        """A run stopped by a signal writes the checkpoint of its last whole iteration, says how to continue, and
+        exits with EXIT_INTERRUPTED."""
+        self.save(self.iteration, self.global_step)
         print(f"stopped by signal {self.stop[0]}: checkpoint of iteration {self.last_checkpoint} in "
               f"{self.checkpoint_path}; continue with --resume {self.dir}", file=sys.stderr, flush=True)
         raise SystemExit(EXIT_INTERRUPTED)
@@ -928,8 +939,11 @@ def rollout_policy(agent, next_obs, obs):
             dist = agent.get_dist(torch.from_numpy(examples).to(device))
             loc, scale = dist.loc.cpu().numpy(), dist.scale.cpu().numpy()
             policy, zeros = numpy_policy(agent), np.zeros_like(loc)
-            if (np.allclose(policy(examples, zeros), loc, rtol=1e-4, atol=1e-5) and np.allclose(
-                    policy(examples, zeros + 1) - policy(examples, zeros), scale, rtol=1e-4, atol=1e-5)):
+            # Normal, Laplace and Gumbel exactly: a LogNormal, or a squashed Normal that keeps a loc and a
+            # scale, samples otherwise, and would pass the comparison below
+            location_scale = type(dist) in DISTRIBUTIONS.values()
+            if (location_scale and np.allclose(policy(examples, zeros), loc, rtol=1e-4, atol=1e-5)
+                    and np.allclose(policy(examples, zeros + 1) - policy(examples, zeros), scale, rtol=1e-4, atol=1e-5)):
                 standard = agent.dist(torch.zeros(loc.shape[1], device=device), torch.ones(loc.shape[1], device=device),
                                       validate_args=False)
                 noise = iter(standard.sample(obs.shape[:2]).cpu().numpy())  # a step's noise per call

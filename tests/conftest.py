@@ -140,7 +140,7 @@ def script(request):
 
 
 def sigterm_on_step(envs, n):
-    """`envs`, whose n-th step raises SIGTERM first: a signal in the middle of a rollout."""
+    """`envs`, whose n-th step raises SIGTERM first: a run stopped in the middle of a rollout."""
     calls, step = [], envs.step
 
     def signalling_step(actions):

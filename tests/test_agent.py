@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 import torch
-from torch.distributions import Beta, TanhTransform, TransformedDistribution
+from torch.distributions import Beta, LogNormal, Normal, TanhTransform, TransformedDistribution
 
 from conftest import load_script
 
@@ -187,8 +187,24 @@ def changed_agents():
         get_dist(x, perturb), [TanhTransform(cache_size=1)])
     beta = make_agent()  # another family: its parameters are not a location and a scale
     beta.get_dist = lambda x, perturb=False: Beta(beta.actor_mean(x).exp(), beta.actor_logstd.exp().expand(len(x), -1))
+    # two whose loc and scale are numpy_policy's own, but which sample otherwise than loc + scale * standard noise
+    lognormal = make_agent()
+    lognormal.get_dist = lambda x, perturb=False, get_dist=lognormal.get_dist: LogNormal(
+        get_dist(x, perturb).loc, get_dist(x).scale)
+    squashed_with_loc = make_agent()
+    squashed_with_loc.get_dist = lambda x, perturb=False, get_dist=squashed_with_loc.get_dist: SquashedNormal(
+        get_dist(x, perturb).loc, get_dist(x).scale)
     return {"relu": relu, "layer_norm": layer_norm, "state_dependent_scale": state_scale, "nested": nested,
-            "own_module": own_module, "tanh_squashed": squashed, "beta": beta}
+            "own_module": own_module, "tanh_squashed": squashed, "beta": beta, "lognormal": lognormal,
+            "squashed_with_loc": squashed_with_loc}
+
+
+class SquashedNormal(TransformedDistribution):
+    """A tanh-squashed Normal that keeps its loc and scale (as SAC implementations often write it)."""
+
+    def __init__(self, loc, scale):
+        self.loc, self.scale = loc, scale
+        super().__init__(Normal(loc, scale), [TanhTransform(cache_size=1)])
 
 
 class Actor(torch.nn.Module):
@@ -202,7 +218,8 @@ class Actor(torch.nn.Module):
         return self.layers(x) + 0.1
 
 
-CHANGES = ["relu", "layer_norm", "state_dependent_scale", "nested", "own_module", "tanh_squashed", "beta"]
+CHANGES = ["relu", "layer_norm", "state_dependent_scale", "nested", "own_module", "tanh_squashed", "beta",
+           "lognormal", "squashed_with_loc"]
 
 
 @pytest.mark.parametrize("change", CHANGES)
@@ -214,7 +231,7 @@ def test_a_changed_actor_is_noticed_and_the_rollout_acts_through_torch(change, c
     agent, x = changed_agents()[change], torch.randn(8, OBS_DIM)
     with torch.inference_mode():
         dist = agent.get_dist(x)
-        if hasattr(dist, "loc"):  # the change matters: numpy's policy is wrong, or fails
+        if change not in ("lognormal", "squashed_with_loc") and hasattr(dist, "loc"):  # numpy's is wrong, or fails
             noise = torch.randn(8, ACT_DIM)
             try:
                 wrong = numpy_policy(agent)(x.numpy(), noise.numpy())
@@ -228,7 +245,7 @@ def test_a_changed_actor_is_noticed_and_the_rollout_acts_through_torch(change, c
             torch.manual_seed(seed)
             assert np.array_equal(actions, agent.get_dist(x).sample().numpy())
     lines = capsys.readouterr().out.splitlines()
-    assert len(lines) == 1 and lines[0].startswith("rollout: acting through torch (agent.get_dist(obs).sample())"), lines
+    assert len(lines) == 1 and lines[0].startswith("rollout: acting through torch (agent.get_dist(obs).sample())")
 
 
 @pytest.mark.parametrize("dist", ["normal", "laplace", "gumbel"])

@@ -754,14 +754,14 @@ def test_sigterm_then_resume_continues_the_run(tmp_path):
 def test_resume_restores_the_agent_adam_and_generators_before_the_worlds_reset(tmp_path, monkeypatch):
     make_envs = B.make_envs
 
-    # SIGTERM during the rollout of iteration 4: the iteration ends, its checkpoint written, and the run stops
+    # SIGTERM in the rollout of iteration 4
     monkeypatch.setattr(B, "make_envs", lambda *a: sigterm_on_step(make_envs(*a), 3 * 16 + 5))
     with pytest.raises(SystemExit) as stopped:
         train_batched(tmp_path, total_timesteps=32 * 16 * 8)
     assert stopped.value.code == B.EXIT_INTERRUPTED
     (run_dir,) = run_dirs(tmp_path / "runs")
     saved = B.load_file(run_dir / "checkpoint.pt")
-    assert saved["iteration"] == 4
+    assert saved["iteration"] == 3
     seen = {}
 
     class RecordingAgent(B.Agent):

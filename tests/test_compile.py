@@ -257,3 +257,23 @@ def test_an_error_of_the_step_itself_is_raised(change, error, message, tmp_path,
     with pytest.raises(error, match=message) as raised:
         train_in_process(module, tmp_path, **FIELDS, compile=True)
     assert raised.type is error, raised.type  # eager's own exception
+
+
+def test_running_out_of_memory_is_not_a_compile_failure(monkeypatch, capsys):
+    """A compiled step that runs out of memory (a GPU's, say) may have written part of its in-place update: it is
+    raised, not retried eager under "compiling failed"."""
+    import torch
+
+    from conftest import load_script
+
+    module = load_script("rpo_continuous.py")
+
+    def out_of_memory(*inputs):
+        raise torch.OutOfMemoryError("CUDA out of memory")
+
+    monkeypatch.setattr(torch, "compile", lambda fn, **kwargs: out_of_memory)
+    eager_calls = []
+    step = module.compile_step(lambda *inputs: eager_calls.append(inputs), True)
+    with pytest.raises(torch.OutOfMemoryError):
+        step(1)
+    assert eager_calls == [] and "eager" not in capsys.readouterr().out

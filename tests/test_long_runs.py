@@ -1,6 +1,7 @@
 """Long runs: checkpoints and resume, saved models and evaluation, videos, progress, failures; every script."""
 
 import dataclasses
+import json
 import os
 import random
 import re
@@ -237,14 +238,14 @@ def test_resume_restores_everything_before_the_first_reset(script, tmp_path, mon
     module = load_script(script)
     make_envs = module.make_envs
 
-    # SIGTERM during the rollout of iteration 4: the iteration ends, its checkpoint written, and the run stops
+    # SIGTERM during the rollout of iteration 4
     monkeypatch.setattr(module, "make_envs", lambda *a: sigterm_on_step(make_envs(*a), 3 * 128 + 5))
     with pytest.raises(SystemExit) as stopped:
         train_in_process(module, tmp_path, total_timesteps=8 * 128)
     assert stopped.value.code == module.EXIT_INTERRUPTED
     (run_dir,) = run_dirs(tmp_path / "runs")
     saved = checkpoint_of(run_dir)
-    assert saved["iteration"] == 4
+    assert saved["iteration"] == 3
 
     seen = {}
 
@@ -355,6 +356,54 @@ def test_a_signal_during_the_last_update_leaves_the_end_to_resume(tmp_path, monk
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert (run_dir / "model.pt").exists() and checkpoint_of(run_dir)["finished"]
     assert "eval: mean return" in resumed.stdout  # --save-model evaluates 10 episodes by default
+
+
+@pytest.mark.parametrize("where", ["after_an_iteration", "during_the_evaluation", "during_the_reset"])
+def test_a_signal_anywhere_leaves_the_last_whole_iteration_checkpointed_and_says_interrupted(where, tmp_path,
+                                                                                             monkeypatch):
+    """Between an iteration's checkpoint decision and the next iteration (its progress report), in the final
+    evaluation, or before the first iteration (the envs' reset): the run exits EXIT_INTERRUPTED with the checkpoint
+    of its last whole iteration, status.json says "interrupted", and no iteration starts after the signal."""
+    module = load_script("ppo_continuous.py")
+    report, evaluate, make_envs = module.Run.report_progress, module.evaluate, module.make_envs
+
+    def signalling_report(run, iteration, *args):
+        report(run, iteration, *args)
+        if iteration == 2:
+            signal.raise_signal(signal.SIGTERM)
+
+    def signalling_evaluate(*args):
+        signal.raise_signal(signal.SIGTERM)
+        return evaluate(*args)
+
+    def signalling_envs(*args):
+        envs = make_envs(*args)
+        reset = envs.reset
+
+        def signalling_reset(**kwargs):
+            signal.raise_signal(signal.SIGTERM)
+            return reset(**kwargs)
+
+        envs.reset = signalling_reset
+        return envs
+
+    if where == "after_an_iteration":
+        monkeypatch.setattr(module.Run, "report_progress", signalling_report)
+    elif where == "during_the_evaluation":
+        monkeypatch.setattr(module, "evaluate", signalling_evaluate)
+    else:
+        monkeypatch.setattr(module, "make_envs", signalling_envs)
+    with pytest.raises(SystemExit) as stopped:
+        train_in_process(module, tmp_path, total_timesteps=4 * 128, checkpoint_every=0, eval_episodes=2)
+    assert stopped.value.code == module.EXIT_INTERRUPTED
+    (run_dir,) = run_dirs(tmp_path / "runs")
+    iteration = {"after_an_iteration": 2, "during_the_evaluation": 4, "during_the_reset": 0}[where]
+    saved = checkpoint_of(run_dir)
+    assert (saved["iteration"], saved["global_step"], saved["finished"]) == (iteration, 128 * iteration, False)
+    status = json.loads((run_dir / "status.json").read_text())
+    assert (status["state"], status["iteration"]) == ("interrupted", iteration)
+    logged = [step for step, _ in read_scalars(run_dir).get("losses/value_loss", [])]
+    assert logged == [128 * i for i in range(1, iteration + 1)]
 
 
 HANGING_ENV = """

@@ -117,7 +117,8 @@ def test_the_batched_script_reads_in_the_same_order():
     starts = {getattr(n, "name", None) or ast.unparse(getattr(n, "targets", [n])[0]): n.lineno for n in tree.body}
     banners = [i for i, line in enumerate(text.splitlines(), 1) if line.startswith("# ====")]
     assert len(banners) == 2 and banners[1] - banners[0] <= 4
-    algorithm = ["Args", "make_envs", "layer_init", "Agent", "compute_gae", "ppo_loss", "adam_step", "FlatAdam", "train"]
+    algorithm = ["Args", "make_envs", "layer_init", "Agent", "compute_gae", "ppo_loss", "adam_step", "FlatAdam",
+                 "train"]
     order = [starts[name] for name in algorithm]
     assert order == sorted(order) and order[-1] < banners[0]
     # the tasks' physics is machinery too: whoever stops at the banner has read Args, the Agent, GAE, loss and update
