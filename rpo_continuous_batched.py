@@ -13,7 +13,7 @@ bootstraps them). No observation or reward normalization (CleanRL's). On a GPU i
 (mujoco-warp, which brings warp-lang); `--cuda` is written for GPUs but has only been run on the CPU.
 
 Logged losses (`losses/*`) are means over every minibatch of the iteration. `charts/episodic_return` and
-`charts/episodic_length` are, at each rollout step where episodes ended, their mean over those episodes.
+`charts/episodic_length` are each finished episode's, logged at the step it ended (CleanRL's: one point an episode).
 """
 
 import contextlib
@@ -273,7 +273,10 @@ def train(args):
     actions = torch.zeros((args.num_steps, args.num_envs, action_dim), device=device)
     rewards = torch.zeros((args.num_steps, args.num_envs), device=device)
     dones = torch.zeros((args.num_steps, args.num_envs), dtype=torch.bool, device=device)
-    ended = torch.zeros((3, args.num_steps), device=device)  # per step: episodes ended, their returns, lengths
+    # the return and length of the episode each world ended at that step (read where done)
+    episode_returns = torch.zeros((args.num_steps, args.num_envs), device=device)
+    episode_lengths = torch.zeros((args.num_steps, args.num_envs), device=device)
+    rollout_steps = torch.arange(args.num_steps, device=device)[:, None].expand(-1, args.num_envs)
 
     # TRY NOT TO MODIFY: start the game
     global_step = run.start(agent, optimizer)  # a resume restores all before the reset
@@ -288,15 +291,15 @@ def train(args):
                 for step in range(args.num_steps):
                     obs[step] = next_obs
                     actions[step] = agent.get_dist(next_obs).sample()  # raw: the task clamps it
-                    next_obs, rewards[step], dones[step], (episode_return, episode_length) = envs.step(actions[step])
-                    ended[:, step] = torch.stack([dones[step].sum(), (episode_return * dones[step]).sum(),
-                                                  (episode_length * dones[step]).sum()])
-            for step, (count, returns_sum, lengths_sum) in enumerate(ended.T.tolist()):  # one host sync
-                if count:
-                    step_of = global_step + (step + 1) * args.num_envs
-                    writer.add_scalar("charts/episodic_return", returns_sum / count, step_of)
-                    writer.add_scalar("charts/episodic_length", lengths_sum / count, step_of)
-                    run.recent_returns.append(returns_sum / count)
+                    next_obs, rewards[step], dones[step], (episode_returns[step], episode_lengths[step]) = \
+                        envs.step(actions[step])
+            # every episode that ended in the rollout, in step then world order, gathered in one host sync
+            ended = torch.stack([rollout_steps, episode_returns, episode_lengths], -1)[dones].tolist()
+            for step, episode_return, episode_length in ended:
+                step_of = global_step + (int(step) + 1) * args.num_envs
+                writer.add_scalar("charts/episodic_return", episode_return, step_of)
+                writer.add_scalar("charts/episodic_length", episode_length, step_of)
+                run.recent_returns.append(episode_return)
             global_step += args.num_steps * args.num_envs
 
             # The policy did not change during the rollout: log-probabilities and values in one batch
@@ -369,10 +372,12 @@ class BatchedTask:
     step(actions) -> (obs, reward, done, episode) in IsaacGym's order: clamp the actions, the task's pre-physics,
     the substeps, then observations, reward and done; every world starts flagged for reset, and a world flagged
     done at one step is reset on the next. `episode` is (return, length) of the episodes that ended (valid where
-    done), the done step's reward included."""
+    done), the done step's reward included. The state fields a task names in `recorded` are kept after every
+    substep of the step, in `substep_state[name]` (substeps, num_envs, ...)."""
 
     xml, substeps, max_episode_length, obs_dim, action_dim, nconmax, njmax = "", 1, 500, 0, 0, 0, 0
     cpu_engine = "warp"  # --engine auto's simulator on the CPU: the faster one for the task here (docs/batched.md)
+    recorded = ()  # the state fields (of qpos, qvel, qacc, xquat) kept after every substep
 
     def __init__(self, num_envs, seed, device, engine="warp"):
         self.num_envs, self.device, self.engine = num_envs, torch.device(device), engine
@@ -404,6 +409,8 @@ class BatchedTask:
             # on a GPU, warp's kernels go on torch's current stream (of now), ordered with the torch writes before
             # and the reads after; warp's handle of it is made once
             self.stream = warp.stream_from_torch(self.device) if self.device.type == "cuda" else None
+        self.substep_state = {name: torch.zeros(self.substeps, *getattr(self, name).shape, device=self.device)
+                              for name in self.recorded}
         self.generator = torch.Generator(self.device).manual_seed(seed)
         self.reset_buf = torch.ones(num_envs, dtype=torch.bool, device=self.device)
         self.progress = torch.zeros(num_envs, dtype=torch.long, device=self.device)
@@ -418,10 +425,14 @@ class BatchedTask:
         if self.engine == "mujoco":
             qpos, qvel, qacc, ctrl, xquat = (t.numpy() for t in
                                              (self.qpos, self.qvel, self.qacc, self.ctrl, self.xquat))
+            kept = [self.substep_state[name].numpy() for name in self.recorded]
             for i, data in enumerate(self.worlds):
                 data.qpos[:], data.qvel[:], data.ctrl[:] = qpos[i], qvel[i], ctrl[i]
-                for _ in range(self.substeps):
+                fields = [getattr(data, name) for name in self.recorded]  # MjData's arrays: the same views each time
+                for k in range(self.substeps):
                     mujoco.mj_step(self.mj_model, data)
+                    for state, field in zip(kept, fields):  # a copy of each field, about 0.4 us
+                        state[k, i] = field
                 if data.warning.number[BAD_STATE].any():  # mj_step reset the world it found diverged
                     warned = [mujoco.mjtWarning(w).name for w in BAD_STATE if data.warning[w].number]
                     raise FloatingPointError(f"world {i} diverged (MuJoCo's {', '.join(warned)}): its state is not "
@@ -430,8 +441,10 @@ class BatchedTask:
             return
         stream = self.warp.ScopedStream(self.stream) if self.stream is not None else contextlib.nullcontext()
         with self.warp.ScopedDevice(self.warp_device), stream:
-            for _ in range(self.substeps):
+            for k in range(self.substeps):
                 self.mjw.step(self.model, self.data)
+                for name in self.recorded:
+                    self.substep_state[name][k].copy_(getattr(self, name))
 
     def reset_worlds(self, mask, qpos, qvel):
         """The worlds of `mask` take the state (qpos, qvel): masked writes, no host sync, the same draws each step."""
@@ -515,8 +528,10 @@ def ball_balance_xml():
       (4 substeps would cost a quarter as much and hold the feet within 2.2 mm, but let a hip pass by 3.6 deg.)
     - iterations 10, not 100: the Newton solve takes 6 at most here, and on the CPU mujoco_warp runs the discrete
       integrator's inner solve for all `iterations` (a GPU stops it at convergence).
-    - a native cylinder for PhysX's 40-slice tray; MuJoCo's default contacts (friction 1, solref 0.02) for the ball,
-      the only body that collides."""
+    - a native cylinder for PhysX's 40-slice tray; the ball, the only body that collides, has MuJoCo's default
+      friction (1) but contacts as stiff as the pins (solref 1 ms, solimp 0.99-0.999), for PhysX's rigid ones:
+      MuJoCo's default solref 0.02 let the landing ball sink 5 cm into the 2 cm tray, these 4.6 mm at most (about
+      the 3.6 mm its 7 m/s carry it in a substep, before a contact is seen), at no measurable cost."""
     legs, pins, servos = [], [], []
     for j, yaw in enumerate((0.0, 120.0, 240.0)):
         c, s = math.cos(math.radians(yaw) / 2), math.sin(math.radians(yaw) / 2)
@@ -545,8 +560,9 @@ def ball_balance_xml():
   <default>
     <!-- hard limits as PhysX's: as stiff as a 0.5 ms step resolves -->
     <joint solreflimit="0.0005 1" solimplimit="0.9999 0.9999"/>
-    <!-- only the ball collides (with the tray, the legs and the ground): the pins replace the feet's contacts -->
-    <geom contype="0" conaffinity="1"/>
+    <!-- only the ball collides (with the tray, the legs and the ground): the pins replace the feet's contacts;
+         its contacts as rigid as PhysX's (see ball_balance_xml's docstring) -->
+    <geom contype="0" conaffinity="1" solref="0.001 1" solimp="0.99 0.999 0.001"/>
   </default>
   <worldbody>
     <geom name="ground" type="plane" size="10 10 0.1"/>
@@ -568,12 +584,14 @@ def ball_balance_xml():
 class BallBalance(BatchedTask):
     """IsaacGym's BallBalance: keep a ball, dropped toward the tray, near (0, 0, 0.7). The 3 actions move the knee
     targets by 0.2 rad x a (clamped to [-70, 90] deg); obs (24): knee angles and velocities, the ball's position and
-    velocity, and the three force sensors on the tray / 20; reward 1 / (1 + distance) / (1 + ball speed); done when
+    velocity, and the three force sensors on the tray / 20 as IsaacGym's code lays them out (F_x of each sensor, then
+    tau_x, tau_y and tau_z of each), averaged over the step's substeps as PhysX's one step reads them; reward 1 / (1 + distance) / (1 + ball speed); done when
     the ball is below 0.15 or at 499 steps. A world done at step k is reset before step k+1's action, which is
     dropped (the targets return to 0)."""
 
     xml, substeps, max_episode_length, obs_dim, action_dim, nconmax, njmax = ball_balance_xml(), 20, 500, 24, 3, 8, 64
     cpu_engine = "mujoco"  # 20 substeps of a closed loop: MuJoCo's C step ran 2.3-6.9x warp's CPU kernels
+    recorded = ("qacc", "qvel", "xquat")  # each substep's: the sensors' readings are the step's mean of them
     sensors = torch.tensor([[0.4 * math.cos(t), 0.4 * math.sin(t), 0.0] for t in (0, 2 * math.pi / 3, 4 * math.pi / 3)])
 
     def __init__(self, num_envs, seed, device, engine="warp"):
@@ -583,7 +601,7 @@ class BallBalance(BatchedTask):
             self.mj_model.body_inertia[tray], dtype=torch.float32, device=self.device)
         self.gravity = torch.tensor(self.mj_model.opt.gravity, dtype=torch.float32, device=self.device)
         self.sensors, self.timestep = self.sensors.to(self.device), float(self.mj_model.opt.timestep)
-        self.tray_xquat = self.xquat[:, tray]  # a view: the pose of the last substep's start
+        self.tray, self.tray_xquat = tray, self.xquat[:, tray]  # a view: the pose of the last substep's start
         # the state a reset writes: the tray level at rest, every joint at 0; the ball's columns are drawn each step
         self.reset_qpos = torch.tensor(self.mj_model.qpos0, dtype=self.qpos.dtype, device=self.device).repeat(
             num_envs, 1)
@@ -608,33 +626,46 @@ class BallBalance(BatchedTask):
         distance = (ball - self.goal).norm(dim=1)
         reward = 1.0 / (1.0 + distance) / (1.0 + ball_velocity.norm(dim=1))
         done = (ball[:, 2] < 0.15) | (self.progress >= self.max_episode_length - 1)
+        # IsaacGym's code views the sensors as (envs, 3, 6) and observes component 0 of every force (F_x thrice:
+        # the same force), then the torques by axis: tau_x of sensors 0, 1, 2, their tau_y, their tau_z
+        forces, torques = (self.sensor_readings() / 20.0).split(3, dim=2)
         # the knees: qpos 8, 10, 12 and qvel 7, 9, 11, as strided views (no index tensors)
         obs = torch.cat([self.qpos[:, 8:13:2].float(), self.qvel[:, 7:12:2].float(), ball, ball_velocity,
-                         self.sensor_readings() / 20.0], 1)
+                         forces[..., 0], torques[..., 0], torques[..., 1], torques[..., 2]], 1)
         return self.end_step(obs, reward, done)
 
     def sensor_readings(self):
-        """IsaacGym's three force sensors on the tray, (F, tau_0, tau_1, tau_2) in tray axes: the wrench the legs
-        and the ball put on the tray (the spec's safest choice: gravity excluded), from the tray's motion over the
-        last substep in the state the solver saw at its start (its pose from the kinematics, its velocity v+ - h a;
-        the discrete integrator's qacc is (v+ - v) / h): F = m (a - g), tau = I alpha + w x I w about its centre
-        (whose principal axes are the tray's), then each sensor's torque about its own point."""
-        rotation = self.tray_rotation()
-        world_force = self.tray_mass * (self.qacc[:, :3].float() - self.gravity)
-        force = torch.einsum("nji,nj->ni", rotation, world_force)  # into tray axes
-        alpha = self.qacc[:, 3:6].float()  # a free joint's angular velocity and acceleration are in body axes
-        omega = self.qvel[:, 3:6].float() - self.timestep * alpha
-        torque = self.tray_inertia * alpha + torch.cross(omega, self.tray_inertia * omega, dim=1)
-        torques = [torque + torch.cross(-s.expand_as(force), force, dim=1) for s in self.sensors]
-        return torch.cat([force, *torques], 1)
+        """IsaacGym's three force sensors on the tray, (num_envs, 3 sensors, (F, tau_j)) in tray axes, the mean over
+        the step's substeps (PhysX's reading is of its one 10 ms step; a 0.5 ms substep's alone is another, far
+        noisier quantity): the wrench the legs and the ball put on the tray (the spec's safest choice: gravity
+        excluded), from the tray's motion over each substep in the state the solver saw at its start (its pose from
+        the kinematics, its velocity v+ - h a; the discrete integrator's qacc is (v+ - v) / h): F = m (a - g),
+        tau = I alpha + w x I w about its centre (whose principal axes are the tray's), then each sensor's torque
+        about its own point, tau_j = tau + F x s_j."""
+        qacc, qvel, xquat = (self.substep_state[name][:self.substeps] for name in self.recorded)
+        rotation = self.rotation(xquat[:, :, self.tray])
+        world_force = self.tray_mass * (qacc[..., :3] - self.gravity)
+        force = torch.einsum("knji,knj->kni", rotation, world_force)  # into tray axes
+        alpha = qacc[..., 3:6]  # a free joint's angular velocity and acceleration are in body axes
+        omega = qvel[..., 3:6] - self.timestep * alpha
+        torque = self.tray_inertia * alpha + torch.cross(omega, self.tray_inertia * omega, dim=-1)
+        force, torque = (t.sum(0) / max(self.substeps, 1) for t in (force, torque))  # linear from here: the means
+        torques = torque[:, None] + torch.linalg.cross(force[:, None], self.sensors[None])  # (num_envs, 3, 3)
+        return torch.cat([force[:, None].expand(-1, 3, -1), torques], 2)
 
     def tray_rotation(self):
-        """World from tray axes at the last substep's start, from its quaternion (w, x, y, z): every mujoco_warp has
-        xquat (>= 4.1 has no xmat), and both engines compute the matrix alike here."""
-        w, x, y, z = self.tray_xquat.float().unbind(1)
+        """World from tray axes at the last substep's start."""
+        return self.rotation(self.tray_xquat.float())
+
+    @staticmethod
+    def rotation(xquat):
+        """Rotation matrices (..., 3, 3) of quaternions (..., 4) as (w, x, y, z): every mujoco_warp has xquat
+        (>= 4.1 has no xmat), and both engines compute the matrix alike here."""
+        w, x, y, z = xquat.unbind(-1)
         return torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
                             2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-                            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], 1).view(-1, 3, 3)
+                            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1).unflatten(
+            -1, (3, 3))
 
 
 TASKS = {"Cartpole": Cartpole, "BallBalance": BallBalance}
@@ -642,7 +673,7 @@ TASKS = {"Cartpole": Cartpole, "BallBalance": BallBalance}
 
 EXIT_INTERRUPTED = 75  # the exit status of a run stopped by SIGTERM/SIGINT after its checkpoint (EX_TEMPFAIL)
 # the closing line's statistic
-RECENT_RETURNS = "the mean of the last {} logged returns (each a step's mean over the episodes that ended there)"
+RECENT_RETURNS = "the mean return of the last {} episodes"
 # the flags --resume lets change: they do not change the experiment
 RESUMABLE_CHANGES = {"cuda", "engine", "track", "wandb_project_name", "wandb_entity", "capture_video", "compile",
                      "runs_dir", "checkpoint_every", "resume", "stop_after", "save_model", "eval_episodes",

@@ -41,8 +41,8 @@ from benchmarks.common import read_scalars, run_dirs  # noqa: E402
 from benchmarks.sweep import ALPHAS, ENT_COEFS  # noqa: E402
 
 LAST_EPISODES = 10
-FINAL = (f"final return: the mean of the last {LAST_EPISODES} logged episodic returns of each run (one an episode; "
-         "for the batched script, one a step where episodes ended); mean ± std over seeds (n)")
+FINAL = (f"final return: the mean of the last {LAST_EPISODES} logged episodic returns of each run (one an episode); "
+         "mean ± std over seeds (n)")
 # fixed colours: a method looks the same in every figure; others get one from their name
 COLORS = {"ppo": "tab:blue", "rpo": "tab:red", "rad": "tab:green", "drac": "tab:purple", "rpo_anneal": "tab:orange"}
 PALETTE = ["tab:pink", "tab:olive", "tab:cyan", "gold", "navy", "teal", "crimson", "indigo", "sienna", "lime"]

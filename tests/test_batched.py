@@ -204,15 +204,15 @@ def test_ball_balance_rewards_a_ball_at_rest_on_the_tray_s_centre_0_970(at_rest)
 
 
 def test_ball_balance_sensors_read_the_legs_wrench_on_the_tray(at_rest):
-    """At rest the legs and the ball hold up the tray's weight, whether the ball is on it or not, and each sensor's
-    torque is that force's about its point."""
+    """At rest the legs and the ball hold up the tray's weight, whether the ball is on it or not (F = (0, 0, m g):
+    the observed F_x is 0), and each sensor's torque is that force's about its point, observed by axis."""
     obs, _ = at_rest
+    force = torch.tensor([0, 0, 1.5708 * 9.81])  # the tray's weight
     for world in (0, 1):
-        force = obs[world, 12:15] * 20
-        assert torch.allclose(force, torch.tensor([0, 0, 1.5708 * 9.81]), atol=0.02), world  # the tray's weight
+        assert torch.allclose(obs[world, 12:15] * 20, torch.zeros(3), atol=0.02), world
         for j, t in enumerate((0.0, 2 * math.pi / 3, 4 * math.pi / 3)):
             s = torch.tensor([0.4 * math.cos(t), 0.4 * math.sin(t), 0.0])
-            torque = obs[world, 15 + 3 * j:18 + 3 * j] * 20
+            torque = obs[world, [15 + j, 18 + j, 21 + j]] * 20  # tau_x, tau_y, tau_z of sensor j
             assert torch.allclose(torque, torch.cross(force, s, dim=0), atol=0.02), (world, j)
 
 
@@ -335,17 +335,18 @@ def test_ball_balance_holds_under_random_actions_in_mujocos_step():
 def random_actions(request):
     """The batched task under an untrained policy's actions (64 worlds, 60 steps; the task clamps N(0, 1) to [-1, 1]),
     with its own balls and resets (a world whose ball falls starts again). Per step: every world's state after it
-    and the state its last substep started from (the state its forces and pose are of), the knee targets, the
-    sensors' readings (what the observation holds, / 20 and clipped), the tray rotation they turn by, and whether
-    every value was finite."""
+    and the states each of its substeps started from (substeps, worlds, ...: the states its forces and poses are
+    of), the knee targets, the sensors' readings (worlds, 3, (F, tau_j)), the tray rotation they turn by (the last
+    substep's), the observation, and whether every value was finite."""
     env = B.BallBalance(64, seed=15, device="cpu", engine=request.param)
-    starts, record = {}, []
+    starts, record = {w: [] for w in range(64)}, []
     with pytest.MonkeyPatch.context() as monkeypatch:
         if env.engine == "warp":
             step = env.mjw.step
 
             def recording_step(model, data):
-                starts.update(enumerate(zip(env.qpos.double().numpy().copy(), env.qvel.double().numpy().copy())))
+                for w, state in enumerate(zip(env.qpos.double().numpy().copy(), env.qvel.double().numpy().copy())):
+                    starts[w].append(state)
                 step(model, data)
 
             monkeypatch.setattr(env, "mjw", type("Recording", (), {"step": staticmethod(recording_step)}))
@@ -353,7 +354,7 @@ def random_actions(request):
             step, world = mujoco.mj_step, {id(data): w for w, data in enumerate(env.worlds)}
 
             def recording_step(model, data):
-                starts[world[id(data)]] = data.qpos.copy(), data.qvel.copy()
+                starts[world[id(data)]].append((data.qpos.copy(), data.qvel.copy()))
                 step(model, data)
 
             monkeypatch.setattr(mujoco, "mj_step", recording_step)
@@ -361,9 +362,14 @@ def random_actions(request):
         for _ in range(60):
             obs, reward, _, _ = env.step(torch.randn(64, 3, generator=generator))
             finite = bool(all(torch.isfinite(t).all() for t in (env.qpos, env.qvel, obs, reward)))
-            qpos, qvel = zip(*(starts[w] for w in range(64)))
+            qpos, qvel = (np.array([[state[i] for state in starts[w]] for w in range(64)]).swapaxes(0, 1)
+                          for i in (0, 1))
+            assert len(qpos) == env.substeps
             record.append((env.qpos.double().numpy().copy(), qpos, qvel, env.ctrl.double().numpy().copy(),
-                           env.sensor_readings().double().numpy(), env.tray_rotation().double().numpy(), finite))
+                           env.sensor_readings().double().numpy(), env.tray_rotation().double().numpy(),
+                           obs.double().numpy(), finite))
+            for w in range(64):
+                starts[w].clear()
     return env, record
 
 
@@ -411,34 +417,92 @@ def test_ball_balance_tray_rotation_is_mujocos_xmat_while_the_tray_tilts(random_
     env, record = random_actions
     model, data = env.mj_model, mujoco.MjData(env.mj_model)
     tray, errors, tilts = model.body("tray").id, [], []
-    for _, qpos, _, _, _, rotation, _ in record:
+    for _, qpos, _, _, _, rotation, _, _ in record:
         for w in range(64):
-            data.qpos[:] = qpos[w]
+            data.qpos[:] = qpos[-1, w]  # the last substep's start
             mujoco.mj_kinematics(model, data)
             errors.append(np.abs(rotation[w] - data.xmat[tray].reshape(3, 3)).max())
             tilts.append(math.degrees(math.acos(min(1.0, data.xmat[tray, 8]))))
     assert max(tilts) > 10 and max(errors) < 1e-5, (max(tilts), max(errors))  # float32's rounding: about 1e-7
 
 
-def test_ball_balance_sensors_read_the_legs_and_balls_wrench_while_the_tray_moves(random_actions):
-    """Worlds 0-15 after the first 3 steps (which reset, the ball still above the tray): the sensors against the
-    wrench computed from MuJoCo's own quantities in the state the last substep started from."""
+@pytest.fixture(scope="module")
+def substep_wrenches(random_actions):
+    """Worlds 0-15 after the first 3 steps of random_actions (which reset, the ball still above the tray): the wrench
+    computed from MuJoCo's own quantities (tray_wrench) in the state each substep started from, (steps, substeps,
+    worlds, 12); the tray's largest angular acceleration and how many states had the ball on the tray."""
     env, record = random_actions
     model, data = env.mj_model, mujoco.MjData(env.mj_model)
-    tray_geom, errors, spin, ball_contacts = model.body_geomadr[model.body("tray").id], [], [], 0
-    for _, qpos, qvel, ctrl, readings, _, _ in record[3:]:
+    tray_geom, wrenches, spin, ball_contacts = model.body_geomadr[model.body("tray").id], [], 0.0, 0
+    for _, qpos, qvel, ctrl, *_ in record[3:]:
+        wrenches.append(np.zeros((len(qpos), 16, 12)))
+        for k in range(len(qpos)):
+            for w in range(16):
+                data.qpos[:], data.qvel[:], data.ctrl[:] = qpos[k, w], qvel[k, w], ctrl[w]
+                mujoco.mj_forward(model, data)
+                wrenches[-1][k, w], ncon = tray_wrench(model, data)
+                ball_contacts += any(tray_geom in (c.geom1, c.geom2) for c in data.contact[:ncon])
+                spin = max(spin, np.linalg.norm(data.qacc[3:6]))
+    return np.array(wrenches), spin, ball_contacts
+
+
+def test_ball_balance_sensors_read_the_step_s_mean_wrench_while_the_tray_moves(random_actions, substep_wrenches):
+    """PhysX reads its one 10 ms step: the sensors are the mean over the step's substeps of the wrench computed from
+    MuJoCo's own quantities in each substep's starting state, not the last substep's (which differs from it by up to
+    the step's whole reading)."""
+    _, record = random_actions
+    wrenches, spin, ball_contacts = substep_wrenches
+    errors, off_the_mean = [], []
+    for (*_, readings, _, _, _), wrench in zip(record[3:], wrenches):
+        mean, last = wrench.mean(0), wrench[-1]
         for w in range(16):
-            data.qpos[:], data.qvel[:], data.ctrl[:] = qpos[w], qvel[w], ctrl[w]
-            mujoco.mj_forward(model, data)
-            expected, ncon = tray_wrench(model, data)
-            ball_contacts += any(tray_geom in (c.geom1, c.geom2) for c in data.contact[:ncon])
-            # against the world's largest reading: float32 and the solver's tolerance there (the net wrench is a
-            # difference of the hips' forces, up to thousands of N against the servos), float64 here
-            errors += [np.linalg.norm(got - want) / (1.0 + np.abs(expected).max())
-                       for got, want in zip(readings[w].reshape(4, 3), expected.reshape(4, 3))]
-            spin.append(np.linalg.norm(data.qacc[3:6]))
-    assert max(spin) > 100 and ball_contacts > 10  # a moving tray (its tilt: the test above), the ball on it
-    assert max(errors) < 0.01, f"a sensor off by {100 * max(errors):.2f}% of its world's largest reading"  # 0.5%
+            # against the world's largest substep reading: float32 and the solver's tolerance there (the net
+            # wrench is a difference of the hips' forces, up to thousands of N against the servos), float64 here
+            scale = 1.0 + np.abs(wrench[:, w]).max()
+            force, torques = mean[w, :3], mean[w, 3:].reshape(3, 3)
+            errors += [np.abs(readings[w, j] - np.concatenate([force, torques[j]])).max() / scale for j in range(3)]
+            off_the_mean.append(np.abs(last[w] - mean[w]).max() / scale)
+    assert spin > 100 and ball_contacts > 100  # a moving tray (its tilt: the test above), the ball on it
+    assert max(off_the_mean) > 0.1  # the last substep's is another quantity
+    assert max(errors) < 0.01, f"a sensor off by {100 * max(errors):.2f}% of its world's largest reading"
+
+
+def test_ball_balance_observes_the_sensors_as_isaacgym_s_code_lays_them_out(random_actions, substep_wrenches):
+    """IsaacGym views the sensors as (envs, 3, 6) and observes forces[..., 0] (F_x thrice), then torques[..., 0],
+    [..., 1], [..., 2] (tau_x of sensors 0, 1, 2, their tau_y, their tau_z), each / 20 and clipped to 5: dims 12:24
+    against the step's mean wrench computed from MuJoCo's own quantities."""
+    _, record = random_actions
+    wrenches, _, _ = substep_wrenches
+    errors, unclipped = [], 0
+    for (*_, obs, _), wrench in zip(record[3:], wrenches):
+        mean = wrench.mean(0)
+        for w in range(16):
+            torques = mean[w, 3:].reshape(3, 3)  # sensor by axis
+            isaacgym = np.concatenate([[mean[w, 0]] * 3, torques[:, 0], torques[:, 1], torques[:, 2]])
+            expected = np.clip(isaacgym / 20, -5, 5)
+            errors.append(np.abs(obs[w, 12:24] - expected).max() * 20 / (1.0 + np.abs(wrench[:, w]).max()))
+            unclipped += (np.abs(isaacgym) > 2.0) & (np.abs(isaacgym) < 95)  # the values the check can tell apart
+    assert unclipped.min() > 50, unclipped
+    assert max(errors) < 0.01, f"an observed sensor off by {100 * max(errors):.2f}% of its world's largest reading"
+
+
+def test_ball_balance_ball_sinks_into_the_tray_a_few_mm_at_most(random_actions):
+    """PhysX's contacts are rigid: the ball, dropped by each reset at up to 7 m/s and then carried by the tray under
+    random actions, never sinks more than a few mm into the tray: its centre's height above the tray's mid-plane in
+    tray axes against the radius 0.1 plus the half-thickness 0.01, in every substep's state (MuJoCo's default
+    contacts let it sink 5 cm)."""
+    _, record = random_actions
+    qpos = np.concatenate([np.concatenate([substeps, after[None]]) for after, substeps, *_ in record]).reshape(-1, 20)
+    rotation = np.zeros((len(qpos), 9))
+    for quat, matrix in zip(qpos[:, 3:7], rotation):
+        mujoco.mju_quat2Mat(matrix, quat)
+    ball = np.einsum("nji,nj->ni", rotation.reshape(-1, 3, 3), qpos[:, 13:16] - qpos[:, :3])  # in tray axes
+    over = (np.hypot(ball[:, 0], ball[:, 1]) < 0.5) & (ball[:, 2] > 0)
+    sinks = 0.11 - ball[over, 2]
+    assert (sinks > 0).sum() > 1000  # the ball on the tray, in its landings and after
+    # the landing: up to 3.6 mm a substep before a contact is seen; then the tray's acceleration over the stiffest
+    # contact the 0.5 ms substep resolves
+    assert sinks.max() < 0.007, f"the ball {1000 * sinks.max():.1f} mm into the tray"
 
 
 @ENGINES
@@ -594,6 +658,41 @@ def test_gae_cuts_a_failed_world_s_return_at_its_failure_and_nowhere_else(tmp_pa
     successor_values, successor_returns = (np.concatenate([x[1:], next_value[None]]) for x in (values, returns))
     chained = np.where(dones, rewards, rewards + gamma * ((1 - lam) * successor_values + lam * successor_returns))
     assert np.allclose(returns, chained, atol=1e-5)  # cut at every failure, nowhere else
+
+
+def test_every_episode_that_ends_logs_its_own_return_and_length(tmp_path, monkeypatch):
+    """CleanRL's IsaacGym script logs each finished episode: four worlds made to fail (|x| > 3) at the same rollout
+    step log four points there, each with that world's own return and length, as every other ended episode does;
+    the closing line's statistic is the mean of the last 10 episodes."""
+    worlds, k, ended = [3, 5, 9, 20], 6, []
+    make_envs = B.make_envs
+
+    def failing_envs(*a):
+        envs = make_envs(*a)
+        step, steps = envs.step, [0]
+
+        def failing_step(actions):
+            if steps[0] == k:  # the first rollout's step k (its step 0 resets every world)
+                envs.qpos[worlds, 0] = torch.tensor([3.5, -3.5, 3.2, 4.0])
+                envs.qvel[worlds, 0] = torch.tensor([0.0, 1.0, -2.0, 3.0])  # each its own return
+            out = step(actions)
+            done, (returns, lengths) = out[2], out[3]
+            ended.extend((steps[0], w, returns[w].item(), lengths[w].item()) for w in done.nonzero()[:, 0].tolist())
+            steps[0] += 1
+            return out
+
+        envs.step = failing_step
+        return envs
+
+    monkeypatch.setattr(B, "make_envs", failing_envs)
+    scalars = train_batched(tmp_path, total_timesteps=32 * 16 * 2, eval_episodes=0)
+    at_k = {w: r for step, w, r, _ in ended if step == k}  # those four and any that failed on their own there
+    assert set(worlds) <= set(at_k) and len({at_k[w] for w in worlds}) == 4
+    for tag, column in (("charts/episodic_return", 2), ("charts/episodic_length", 3)):
+        logged = scalars[tag]
+        assert [s for s, _ in logged] == [(step + 1) * 32 for step, *_ in ended]  # one point an episode
+        assert np.allclose([v for _, v in logged], [e[column] for e in ended], rtol=1e-6), tag
+    assert B.RECENT_RETURNS.format(10) == "the mean return of the last 10 episodes"
 
 
 def test_bad_input_is_one_line(tmp_path):
