@@ -409,8 +409,10 @@ class BatchedTask:
             # on a GPU, warp's kernels go on torch's current stream (of now), ordered with the torch writes before
             # and the reads after; warp's handle of it is made once
             self.stream = warp.stream_from_torch(self.device) if self.device.type == "cuda" else None
-        self.substep_state = {name: torch.zeros(self.substeps, *getattr(self, name).shape, device=self.device)
-                              for name in self.recorded}
+        # the C step's in MjData's float64: numpy copies a field in without a cast, 3x as fast (0.3 us)
+        kept_dtype = torch.float64 if engine == "mujoco" else torch.float32
+        self.substep_state = {name: torch.zeros(self.substeps, *getattr(self, name).shape, dtype=kept_dtype,
+                                                device=self.device) for name in self.recorded}
         self.generator = torch.Generator(self.device).manual_seed(seed)
         self.reset_buf = torch.ones(num_envs, dtype=torch.bool, device=self.device)
         self.progress = torch.zeros(num_envs, dtype=torch.long, device=self.device)
@@ -428,11 +430,12 @@ class BatchedTask:
             kept = [self.substep_state[name].numpy() for name in self.recorded]
             for i, data in enumerate(self.worlds):
                 data.qpos[:], data.qvel[:], data.ctrl[:] = qpos[i], qvel[i], ctrl[i]
-                fields = [getattr(data, name) for name in self.recorded]  # MjData's arrays: the same views each time
+                # (this world's rows, MjData's array): each substep copies the array in
+                world_kept = [(state[:, i], getattr(data, name)) for state, name in zip(kept, self.recorded)]
                 for k in range(self.substeps):
                     mujoco.mj_step(self.mj_model, data)
-                    for state, field in zip(kept, fields):  # a copy of each field, about 0.4 us
-                        state[k, i] = field
+                    for state, field in world_kept:
+                        state[k] = field
                 if data.warning.number[BAD_STATE].any():  # mj_step reset the world it found diverged
                     warned = [mujoco.mjtWarning(w).name for w in BAD_STATE if data.warning[w].number]
                     raise FloatingPointError(f"world {i} diverged (MuJoCo's {', '.join(warned)}): its state is not "
@@ -530,8 +533,10 @@ def ball_balance_xml():
       integrator's inner solve for all `iterations` (a GPU stops it at convergence).
     - a native cylinder for PhysX's 40-slice tray; the ball, the only body that collides, has MuJoCo's default
       friction (1) but contacts as stiff as the pins (solref 1 ms, solimp 0.99-0.999), for PhysX's rigid ones:
-      MuJoCo's default solref 0.02 let the landing ball sink 5 cm into the 2 cm tray, these 4.6 mm at most (about
-      the 3.6 mm its 7 m/s carry it in a substep, before a contact is seen), at no measurable cost."""
+      MuJoCo's default solref 0.02 let the ball sink 5 cm into the 2 cm tray as it lands, 8 cm under random actions
+      (the tray driven up into it); these at most 4.6 mm as it lands (the 3.6 mm its 7 m/s carry it in a substep,
+      before the contact is seen) and 6.1 mm under random actions (the tray's acceleration on the stiffest contact
+      the substep resolves)."""
     legs, pins, servos = [], [], []
     for j, yaw in enumerate((0.0, 120.0, 240.0)):
         c, s = math.cos(math.radians(yaw) / 2), math.sin(math.radians(yaw) / 2)
@@ -585,9 +590,9 @@ class BallBalance(BatchedTask):
     """IsaacGym's BallBalance: keep a ball, dropped toward the tray, near (0, 0, 0.7). The 3 actions move the knee
     targets by 0.2 rad x a (clamped to [-70, 90] deg); obs (24): knee angles and velocities, the ball's position and
     velocity, and the three force sensors on the tray / 20 as IsaacGym's code lays them out (F_x of each sensor, then
-    tau_x, tau_y and tau_z of each), averaged over the step's substeps as PhysX's one step reads them; reward 1 / (1 + distance) / (1 + ball speed); done when
-    the ball is below 0.15 or at 499 steps. A world done at step k is reset before step k+1's action, which is
-    dropped (the targets return to 0)."""
+    tau_x, tau_y and tau_z of each), averaged over the step's substeps as PhysX's one step reads them; reward
+    1 / (1 + distance) / (1 + ball speed); done when the ball is below 0.15 or at 499 steps. A world done at step k
+    is reset before step k+1's action, which is dropped (the targets return to 0)."""
 
     xml, substeps, max_episode_length, obs_dim, action_dim, nconmax, njmax = ball_balance_xml(), 20, 500, 24, 3, 8, 64
     cpu_engine = "mujoco"  # 20 substeps of a closed loop: MuJoCo's C step ran 2.3-6.9x warp's CPU kernels
@@ -642,7 +647,7 @@ class BallBalance(BatchedTask):
         the kinematics, its velocity v+ - h a; the discrete integrator's qacc is (v+ - v) / h): F = m (a - g),
         tau = I alpha + w x I w about its centre (whose principal axes are the tray's), then each sensor's torque
         about its own point, tau_j = tau + F x s_j."""
-        qacc, qvel, xquat = (self.substep_state[name][:self.substeps] for name in self.recorded)
+        qacc, qvel, xquat = (self.substep_state[name][:self.substeps].float() for name in self.recorded)
         rotation = self.rotation(xquat[:, :, self.tray])
         world_force = self.tray_mass * (qacc[..., :3] - self.gravity)
         force = torch.einsum("knji,knj->kni", rotation, world_force)  # into tray axes
