@@ -941,8 +941,9 @@ def rollout_policy(agent, next_obs, obs):
             # Normal, Laplace and Gumbel exactly: a LogNormal, or a squashed Normal that keeps a loc and a
             # scale, samples otherwise, and would pass the comparison below
             location_scale = type(dist) in DISTRIBUTIONS.values()
+            unit = policy(examples, zeros + 1) - policy(examples, zeros)  # the scale, as numpy computes it
             if (location_scale and np.allclose(policy(examples, zeros), loc, rtol=1e-4, atol=1e-5)
-                    and np.allclose(policy(examples, zeros + 1) - policy(examples, zeros), scale, rtol=1e-4, atol=1e-5)):
+                    and np.allclose(unit, scale, rtol=1e-4, atol=1e-5)):
                 standard = agent.dist(torch.zeros(loc.shape[1], device=device), torch.ones(loc.shape[1], device=device),
                                       validate_args=False)
                 noise = iter(standard.sample(obs.shape[:2]).cpu().numpy())  # a step's noise per call
