@@ -948,12 +948,11 @@ def test_the_throughput_table_of_the_batched_script(tmp_path, monkeypatch, capsy
 @pytest.mark.slow
 def test_rpo_learns_cartpole_on_the_cpu(tmp_path):
     """Cartpole solved (the spec's references: CleanRL's PPO about 414, rl_games' 417) within 1M steps at 512 worlds,
-    the CPU setting of the README, in a few minutes on 2 cores. A logged return is the mean of the episodes that
-    ended at one step, so a step where one world failed early weighs as much as one where 500 timed out: the mean
-    of the last 10 of seed 1 was 470 on one machine and 288 on another (where CI runs; its median of the last 100,
-    468). So the training side is the median of the last 100 logged returns; and the policy's own, 16 episodes of
-    the mean action. Measured on that second machine, seeds 1, 2, 3: medians 467.7, 459.4, 465.1; evaluations
-    472.1, 468.8, 453.3."""
+    the CPU setting of the README, in a few minutes on 2 cores. The training side is the median of the last 100
+    logged returns (one per finished episode; robust to the few worlds that fail early), and the policy's own, 16
+    episodes of the mean action. Measured when a logged return was still a step's mean over the episodes that ended
+    there (before 6a21fa1; the mean of the last 10 of seed 1 was then 470 on one machine and 288 on CI's), seeds
+    1, 2, 3: medians 467.7, 459.4, 465.1; evaluations 472.1, 468.8, 453.3."""
     result = run_script(SCRIPT, "--num-envs", "512", "--total-timesteps", "1000000", "--seed", "1", "--eval-episodes",
                         "16", cwd=tmp_path, timeout=1800)
     assert result.returncode == 0, result.stderr[-3000:]
