@@ -612,7 +612,7 @@ class BallBalance(BatchedTask):
             self.mj_model.body_inertia[tray], dtype=torch.float32, device=self.device)
         self.gravity = torch.tensor(self.mj_model.opt.gravity, dtype=torch.float32, device=self.device)
         self.sensors, self.timestep = self.sensors.to(self.device), float(self.mj_model.opt.timestep)
-        self.tray, self.tray_xquat = tray, self.xquat[:, tray]  # a view: the pose of the last substep's start
+        self.tray = tray
         # the state a reset writes: the tray level at rest, every joint at 0; the ball's columns are drawn each step
         self.reset_qpos = torch.tensor(self.mj_model.qpos0, dtype=self.qpos.dtype, device=self.device).repeat(
             num_envs, 1)
@@ -653,20 +653,16 @@ class BallBalance(BatchedTask):
         the kinematics, its velocity v+ - h a; the discrete integrator's qacc is (v+ - v) / h): F = m (a - g),
         tau = I alpha + w x I w about its centre (whose principal axes are the tray's), then each sensor's torque
         about its own point, tau_j = tau + F x s_j."""
-        qacc, qvel, xquat = (self.substep_state[name][:self.substeps].float() for name in self.recorded)
+        qacc, qvel, xquat = (self.substep_state[name].float() for name in self.recorded)
         rotation = self.rotation(xquat[:, :, self.tray])
         world_force = self.tray_mass * (qacc[..., :3] - self.gravity)
         force = torch.einsum("knji,knj->kni", rotation, world_force)  # into tray axes
         alpha = qacc[..., 3:6]  # a free joint's angular velocity and acceleration are in body axes
         omega = qvel[..., 3:6] - self.timestep * alpha
         torque = self.tray_inertia * alpha + torch.cross(omega, self.tray_inertia * omega, dim=-1)
-        force, torque = (t.sum(0) / max(self.substeps, 1) for t in (force, torque))  # linear from here: the means
+        force, torque = force.mean(0), torque.mean(0)  # linear from here: the means are the readings'
         torques = torque[:, None] + torch.linalg.cross(force[:, None], self.sensors[None])  # (num_envs, 3, 3)
         return torch.cat([force[:, None].expand(-1, 3, -1), torques], 2)
-
-    def tray_rotation(self):
-        """World from tray axes at the last substep's start."""
-        return self.rotation(self.tray_xquat.float())
 
     @staticmethod
     def rotation(xquat):

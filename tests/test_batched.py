@@ -366,9 +366,10 @@ def random_actions(request):
             qpos, qvel = (np.array([[state[i] for state in starts[w]] for w in range(64)]).swapaxes(0, 1)
                           for i in (0, 1))
             assert len(qpos) == env.substeps
+            rotation = env.rotation(env.xquat[:, env.tray].float())  # the last substep's start, as the sensors turn
             record.append((env.qpos.double().numpy().copy(), qpos, qvel, env.ctrl.double().numpy().copy(),
-                           env.sensor_readings().double().numpy(), env.tray_rotation().double().numpy(),
-                           obs.double().numpy(), finite))
+                           env.sensor_readings().double().numpy(), rotation.double().numpy(), obs.double().numpy(),
+                           finite))
             for w in range(64):
                 starts[w].clear()
     return env, record
