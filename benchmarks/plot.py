@@ -22,6 +22,9 @@ as the scripts name them, `<env>__<method>__<seed>__<unix time>` (the method is 
 - `aggregates.md`, `aggregates.csv`, `aggregates.png`, `improvement.png`: rliable's IQM and mean of
   normalized scores with 95% stratified-bootstrap intervals, and the probability that RPO improves on
   each other method (needs the `benchmarks` extra's rliable).
+With `--reference FILE`, a CSV of published final returns (columns task, method, mean, std, seeds, steps,
+source), table.md gets each referenced method's published figure in a column beside its own, labelled with its
+source and step count (several rows of one task and method: one cell, " / " between them).
 """
 
 import argparse
@@ -277,13 +280,41 @@ def mean_cell(mean, std, n, digits=2, note=""):
     return f"{mean:.{digits}f}{spread}{'; ' * bool(note)}{note})"
 
 
-def write_table(rows, methods, out, progress=None):
+def read_reference(path):
+    """{method: (label, {task: cell})} of a CSV of published final returns (task, method, mean, std, seeds, steps,
+    source), or a one-line exit naming what is wrong."""
+    columns = ["task", "method", "mean", "std", "seeds", "steps", "source"]
+    try:
+        with open(path, newline="") as f:
+            rows = list(csv.DictReader(f))
+        if not rows or set(columns) - set(rows[0]):
+            raise ValueError(f"it needs the columns {', '.join(columns)}")
+        reference = {}
+        for r in rows:
+            label = f"{r['method']}: {r['source']}, {short(float(r['steps']))}"
+            cells = reference.setdefault(r["method"], (label, {}))[1]
+            cell = f"{float(r['mean']):.2f} ± {float(r['std']):.2f} ({int(r['seeds'])})"
+            cells[r["task"]] = f"{cells[r['task']]} / {cell}" if r["task"] in cells else cell
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        sys.exit(f"error: cannot read the reference {path} ({e}); give a CSV with the columns {', '.join(columns)}")
+    return reference
+
+
+def write_table(rows, methods, out, progress=None, reference=None):
     tasks = sorted({r[0] for r in rows})
     notes = {(r[0], r[1]): stopped_note(progress or {}, r[0], r[1]) for r in rows}
     cell = {(r[0], r[1]): mean_cell(r[3], r[4], r[2], note=notes[r[0], r[1]]) for r in rows}
     caption = FINAL + (f"; {STOPPED}" if any(notes.values()) else "")
-    lines = [f"_{caption}_", "", "| task | " + " | ".join(methods) + " |", "|" + "---|" * (len(methods) + 1)]
-    lines += [f"| {t} | " + " | ".join(cell.get((t, m), "–") for m in methods) + " |" for t in tasks]
+    columns = [(m, lambda t, m=m: cell.get((t, m), "–")) for m in methods]
+    for m, (label, published) in (reference or {}).items():  # beside the method's own column, or last
+        at = next((i + 1 for i, (c, _) in enumerate(columns) if c == m), len(columns))
+        columns.insert(at, (label, lambda t, published=published: published.get(t, "–")))
+    if reference:
+        caption += ("; a column `method: source, steps` holds published final returns, mean ± std (seeds), at "
+                    "their own step counts")
+    lines = [f"_{caption}_", "", "| task | " + " | ".join(c for c, _ in columns) + " |",
+             "|" + "---|" * (len(columns) + 1)]
+    lines += [f"| {t} | " + " | ".join(value(t) for _, value in columns) + " |" for t in tasks]
     (out / "table.md").write_text("\n".join(lines) + "\n")
     with open(out / "table.csv", "w", newline="") as f:
         writer = csv.writer(f)
@@ -455,7 +486,10 @@ def main(argv=None):
     parser.add_argument("--out", default="figures", help="the folder for the figures and tables")
     parser.add_argument("--smooth", type=int, default=1, help="running mean over this many points of each run")
     parser.add_argument("--reps", type=int, default=10000, help="bootstrap resamples of the aggregates")
+    parser.add_argument("--reference", help="a CSV of published final returns to put beside the table's "
+                        "(task, method, mean, std, seeds, steps, source)")
     args = parser.parse_args(argv)
+    reference = read_reference(args.reference) if args.reference else None
     runs, progress = load_runs(args.runs)
     if not runs:
         sys.exit(f"error: no runs (TensorBoard event files) under {args.runs}")
@@ -464,7 +498,7 @@ def main(argv=None):
     methods = method_order(runs)
     plot_curves(runs, "charts/episodic_return", "episodic return", out / "returns.png", args.smooth, progress)
     plot_curves(runs, "losses/entropy", "policy entropy", out / "entropy.png", args.smooth, progress)
-    print(write_table(final_table(runs), methods, out, progress))
+    print(write_table(final_table(runs), methods, out, progress, reference))
     write_runs(runs, progress, out)
     rows = coefficient_rows(runs)
     if rows:
