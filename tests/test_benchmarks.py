@@ -36,3 +36,38 @@ def test_a_baseline_checkout_runs_beside_the_current_scripts(tmp_path):
     for row in rows:  # one run each: the ratio is of the figures shown
         raw, sps, ratio = (float(row[i].replace(",", "")) for i in (1, 3, 4))
         assert ratio == pytest.approx(sps / raw, rel=0.01, abs=0.001)
+
+
+def test_actions_measures_the_scale_and_the_clipped_share_of_a_known_policy(tmp_path):
+    """benchmarks/actions.py against closed forms: a Normal policy of location -0.25 and scale 3 on Pendulum-v1
+    (bounds +-2) has std 3 and samples outside the bounds with probability Phi(-1.75 / 3) + 1 - Phi(2.25 / 3) = 0.506;
+    at scale 0.5, 0.0002. A wrong bound (ClipAction's widened space), the location's abs, or the scale from the wrong
+    parameter fails it."""
+    import numpy as np
+    import torch
+
+    sys.path.insert(0, str(ROOT))
+    import rpo_continuous as script
+    from benchmarks import actions
+
+    for scale in (3.0, 0.5):
+        agent = script.Agent(3, 1, "normal", 0.5)
+        with torch.no_grad():
+            agent.actor_logstd.fill_(np.log(scale))
+            agent.actor_mean[-1].weight.zero_()
+            agent.actor_mean[-1].bias.fill_(-0.25)  # the location everywhere
+        run = tmp_path / f"Pendulum-v1__rpo__1__{int(scale * 10)}"
+        run.mkdir()
+        stats = (np.zeros(3), np.ones(3), 1.0)
+        torch.save({"args": {"env_id": "Pendulum-v1", "gamma": 0.99, "dist": "normal"}, "agent": agent.state_dict(),
+                    "rpo_alpha": 0.5, "normalization": [(stats, (np.zeros(1), np.ones(1), 1.0, np.zeros(1)))]},
+                   run / "checkpoint.pt")
+        got = actions.measure(run, episodes=4)  # 800 steps
+        assert got["std"] == pytest.approx(scale) and got["std_max"] == pytest.approx(scale)
+        assert got["loc"] == pytest.approx(0.25)
+        # location -0.25: P(a < -2) + P(a > 2) for N(-0.25, scale)
+        from math import erf, sqrt
+        phi = lambda x: 0.5 * (1 + erf(x / sqrt(2)))  # noqa: E731
+        exact = phi((-2 + 0.25) / scale) + 1 - phi((2 + 0.25) / scale)
+        assert got["clipped"] == pytest.approx(exact, abs=4 * np.sqrt(exact * (1 - exact) / 800) + 1e-3)
+        assert np.isnan(got["ctrl"]) and got["return"] < 0  # Pendulum reports no control term; its rewards are <= 0

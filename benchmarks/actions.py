@@ -1,0 +1,120 @@
+"""The action scale of trained runs: how wide each policy is, and how much of what it samples the env clips.
+
+    python benchmarks/actions.py runs --tasks Ant-v4 Reacher-v4 --episodes 3 [--out actions.md]
+
+For every run folder under RUNS (named `<env>__<method>__<seed>__<time>`, as plot.py reads them) that holds a
+`checkpoint.pt`, loads the agent and its frozen observation normalization as the checkpoint has them, and plays
+`--episodes` episodes of the policy the rollout samples (unperturbed: RPO perturbs only in the update) on a new env
+of the scripts' own chain. Per task and method, mean ± sample std over seeds of each run's:
+- `std`: the scale of the action distribution (`exp(actor_logstd)`; the same in every state), its geometric mean
+  over the action's dimensions, and its largest dimension;
+- `|loc|`: the mean absolute location (the mean action of a Normal or a Laplace);
+- `clipped`: the share of sampled action components outside the action space's bounds, which ClipAction clips;
+- `ctrl`: the env's own control reward per step (info's `reward_ctrl` or `reward_quadctrl`, Gym MuJoCo's
+  penalty on the squared action, after the clip), where the env reports one;
+- `return`: the raw episodic return of these sampled episodes.
+A reading of why a method fails on a task: a scale far above the bounds' half-width makes most sampled components
+hit the bounds, so the env acts on a bang-bang policy and a control penalty grows with it.
+"""
+
+import argparse
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from benchmarks.common import run_dirs  # noqa: E402
+
+CTRL_KEYS = ("reward_ctrl", "reward_quadctrl")  # Gym MuJoCo's control-cost terms of info (v4 and v5)
+
+
+def measure(run_dir, episodes, seed=0):
+    """{std, std_max, loc, clipped, ctrl, return} of the run's checkpoint: `episodes` episodes of its sampled
+    policy; ctrl is nan where the env reports no control reward."""
+    import gymnasium as gym
+    import torch
+
+    import rpo_continuous as script  # every script's Agent and env chain are the same text (test_shared_blocks)
+
+    checkpoint = script.load_file(script.checkpoint_file(str(run_dir)))
+    args = checkpoint["args"]
+    script.import_env_family(args["env_id"])
+    env = obs_norm = script.make_env(args["env_id"], 0, False, None, args["gamma"])()
+    while not isinstance(obs_norm, gym.wrappers.NormalizeObservation):
+        obs_norm = obs_norm.env
+    obs_norm.update_running_mean = False
+    obs_norm.obs_rms.mean, obs_norm.obs_rms.var, obs_norm.obs_rms.count = checkpoint["normalization"][0][0]
+    low, high = env.unwrapped.action_space.low, env.unwrapped.action_space.high  # ClipAction widens its own
+    agent = script.Agent(env.observation_space.shape[0], low.shape[0], args["dist"], checkpoint["rpo_alpha"])
+    agent.load_state_dict(checkpoint["agent"])
+    torch.manual_seed(seed)
+    scale = agent.actor_logstd.detach().exp()[0].numpy()
+    locs, clipped, ctrl, returns = [], [], [], []
+    obs, _ = env.reset(seed=seed)
+    while len(returns) < episodes:
+        with torch.inference_mode():
+            dist = agent.get_dist(torch.as_tensor(obs[None]))
+            action = dist.sample()[0].numpy()
+        locs.append(np.abs(dist.loc[0].numpy()).mean())
+        clipped.append(np.mean((action < low) | (action > high)))
+        obs, _, terminated, truncated, info = env.step(action)
+        ctrl.append(next((info[k] for k in CTRL_KEYS if k in info), np.nan))
+        if terminated or truncated:
+            returns.append(float(info["episode"]["r"]))
+            obs, _ = env.reset()
+    env.close()
+    return {"std": float(np.exp(np.log(scale).mean())), "std_max": float(scale.max()), "loc": float(np.mean(locs)),
+            "clipped": float(np.mean(clipped)), "ctrl": float(np.mean(ctrl)), "return": float(np.mean(returns))}
+
+
+def cell(values, digits):
+    values = np.array(values)
+    if np.isnan(values).all():
+        return "–"
+    values = values[~np.isnan(values)]
+    spread = f" ± {values.std(ddof=1):.{digits}f}" if len(values) > 1 else ""
+    return f"{values.mean():.{digits}f}{spread}"
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("runs", help="the folder of runs (a sweep's --out)")
+    parser.add_argument("--tasks", nargs="*", help="only these env ids (default: every task found)")
+    parser.add_argument("--episodes", type=int, default=3, help="sampled episodes a run")
+    parser.add_argument("--out", help="also write the table to this markdown file")
+    args = parser.parse_args(argv)
+    if args.episodes < 1:
+        sys.exit(f"error: --episodes {args.episodes}: give at least 1")
+    found = defaultdict(dict)
+    for run_dir in run_dirs(args.runs):
+        parts = run_dir.name.split("__")
+        if len(parts) != 4 or not (run_dir / "checkpoint.pt").exists():
+            continue
+        task = parts[0].replace("dm_control-", "dm_control/", 1)
+        if not args.tasks or task in args.tasks:
+            found[task, parts[1]][int(parts[2])] = run_dir
+    if not found:
+        sys.exit(f"error: no run folder with a checkpoint.pt under {args.runs}"
+                 + (f" for {', '.join(args.tasks)}" if args.tasks else ""))
+    lines = [f"_each run's last checkpoint, {args.episodes} episodes of its sampled (unperturbed) policy; mean ± "
+             "sample std over seeds (n); std: the action scale's geometric mean over dimensions (its largest "
+             "dimension's); clipped: the share of sampled components outside the action bounds; ctrl: the env's "
+             "control reward per step_", "",
+             "| task | method | n | std (largest) | mean abs loc | clipped | ctrl per step | return |",
+             "|---|---|---|---|---|---|---|---|"]
+    for (task, method), seeds in sorted(found.items()):
+        rows = [measure(run_dir, args.episodes) for _, run_dir in sorted(seeds.items())]
+        col = {k: [r[k] for r in rows] for k in rows[0]}
+        lines.append(f"| {task} | {method} | {len(rows)} | {cell(col['std'], 2)} ({cell(col['std_max'], 2)}) | "
+                     f"{cell(col['loc'], 2)} | {cell(col['clipped'], 3)} | {cell(col['ctrl'], 3)} | "
+                     f"{cell(col['return'], 1)} |")
+        print(lines[-1], flush=True)
+    if args.out:
+        Path(args.out).write_text("\n".join(lines) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
