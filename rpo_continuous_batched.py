@@ -384,6 +384,8 @@ class BatchedTask:
     xml, substeps, max_episode_length, obs_dim, action_dim, nconmax, njmax = "", 1, 500, 0, 0, 0, 0
     cpu_engine = "warp"  # --engine auto's simulator on the CPU: the faster one for the task here (docs/batched.md)
     recorded = ()  # the state fields (of qpos, qvel, qacc, xquat) kept after every substep
+    # what the task has been, newest last: a checkpoint records its version (none: 1), a resume of another is refused
+    versions = ("as first built",)
 
     def __init__(self, num_envs, seed, device, engine="warp"):
         self.num_envs, self.device, self.engine = num_envs, torch.device(device), engine
@@ -603,6 +605,8 @@ class BallBalance(BatchedTask):
     xml, substeps, max_episode_length, obs_dim, action_dim, nconmax, njmax = ball_balance_xml(), 20, 500, 24, 3, 8, 64
     cpu_engine = "mujoco"  # 20 substeps of a closed loop: MuJoCo's C step ran 2.3-6.9x warp's CPU kernels
     recorded = ("qacc", "qvel", "xquat")  # each substep's: the sensors' readings are the step's mean of them
+    versions = ("sensor 0's force and torques after the last substep, soft ball contacts",
+                "IsaacGym's sensor layout, the step's mean, stiff ball contacts")
     sensors = torch.tensor([[0.4 * math.cos(t), 0.4 * math.sin(t), 0.0] for t in (0, 2 * math.pi / 3, 4 * math.pi / 3)])
 
     def __init__(self, num_envs, seed, device, engine="warp"):
@@ -710,8 +714,16 @@ def check_args(args):
         sys.exit(f"error: unknown --engine {args.engine!r}; choose auto, warp (mujoco_warp) or mujoco (MuJoCo's C "
                  "step)")
     on_gpu = args.cuda and torch.cuda.is_available()
+    saved = load_file(checkpoint_file(args.resume) if args.resume else args.eval_model)["args"] if (
+        args.resume or args.eval_model) else {}
     # the simulator the run so far stepped, on --resume (checkpoints from before --engine: warp); older ones say "auto"
-    stepped = load_file(checkpoint_file(args.resume))["args"].get("engine", "warp") if args.resume else None
+    stepped = saved.get("engine", "warp") if args.resume else None
+    versions, made = TASKS[args.env_id].versions, saved.get("task_version", 1)
+    if saved and made != len(versions):  # a policy trained on other inputs, or other physics
+        sys.exit(f"error: {args.resume or args.eval_model} is of {args.env_id} version {made} "
+                 f"({versions[made - 1] if 0 < made <= len(versions) else 'unknown here'}); this script runs version "
+                 f"{len(versions)} ({versions[-1]}): start a new run, or use the commit that wrote it")
+    args.task_version = len(versions)
     if args.engine == "mujoco" and on_gpu:
         sys.exit("error: --engine mujoco steps the worlds on the CPU; add --no-cuda, or use --engine warp on the GPU"
                  + (" (the run so far stepped mujoco, on the CPU)" if stepped == "mujoco" else ""))

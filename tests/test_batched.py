@@ -757,6 +757,28 @@ def test_a_resume_on_another_engine_says_so_before_training(tmp_path, monkeypatc
                                   "warp on the GPU (the run so far stepped mujoco, on the CPU)")
 
 
+def test_a_checkpoint_of_an_older_ball_balance_is_refused_in_one_line(tmp_path, monkeypatch):
+    """A BallBalance checkpoint or model.pt from before the observation and contacts changed (no task_version: 1)
+    would train or act on other inputs: --resume and --eval-model refuse it; the current version, and Cartpole's
+    unchanged first, go on and record their version."""
+    def parsed(env_id, flag, **saved):
+        path = tmp_path / f"{env_id}{saved}.pt"
+        torch.save({"args": {"env_id": env_id, "engine": "mujoco", **saved}}, path)
+        monkeypatch.setattr(sys, "argv", [SCRIPT, flag, str(path), "--no-cuda"])
+        return path, B.parse_args()
+
+    for flag in ("--resume", "--eval-model"):
+        with pytest.raises(SystemExit) as refused:
+            parsed("BallBalance", flag)
+        path = tmp_path / "BallBalance{}.pt"
+        assert refused.value.code == (
+            f"error: {path} is of BallBalance version 1 (sensor 0's force and torques after the last substep, soft "
+            "ball contacts); this script runs version 2 (IsaacGym's sensor layout, the step's mean, stiff ball "
+            "contacts): start a new run, or use the commit that wrote it")
+        assert parsed("BallBalance", flag, task_version=2)[1].task_version == 2
+        assert parsed("Cartpole", flag)[1].task_version == 1
+
+
 def test_a_mujoco_warp_of_another_minor_version_than_mujoco_is_one_line(monkeypatch):
     """mujoco-warp 4.0 and 4.1 fail inside put_model beside mujoco 4.2 (an attribute mujoco removed): refused before
     anything is built, naming the matching mujoco-warp; the installed pair passes."""
