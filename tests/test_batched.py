@@ -665,7 +665,8 @@ def test_gae_cuts_a_failed_world_s_return_at_its_failure_and_nowhere_else(tmp_pa
 def test_every_episode_that_ends_logs_its_own_return_and_length(tmp_path, monkeypatch):
     """CleanRL's IsaacGym script logs each finished episode: four worlds made to fail (|x| > 3) at the same rollout
     step log four points there, each with that world's own return and length, as every other ended episode does;
-    the closing line's statistic is the mean of the last 10 episodes."""
+    one of them, made to fail again three steps later, logs both of its episodes of that rollout; the closing
+    line's statistic is the mean of the last 10 episodes."""
     worlds, k, ended = [3, 5, 9, 20], 6, []
     make_envs = B.make_envs
 
@@ -677,6 +678,8 @@ def test_every_episode_that_ends_logs_its_own_return_and_length(tmp_path, monkey
             if steps[0] == k:  # the first rollout's step k (its step 0 resets every world)
                 envs.qpos[worlds, 0] = torch.tensor([3.5, -3.5, 3.2, 4.0])
                 envs.qvel[worlds, 0] = torch.tensor([0.0, 1.0, -2.0, 3.0])  # each its own return
+            if steps[0] == k + 3:  # world 3 again: reset after step k + 1's physics, its next episode ends here
+                envs.qpos[3, 0] = 3.5
             out = step(actions)
             done, (returns, lengths) = out[2], out[3]
             ended.extend((steps[0], w, returns[w].item(), lengths[w].item()) for w in done.nonzero()[:, 0].tolist())
@@ -690,6 +693,8 @@ def test_every_episode_that_ends_logs_its_own_return_and_length(tmp_path, monkey
     scalars = train_batched(tmp_path, total_timesteps=32 * 16 * 2, eval_episodes=0)
     at_k = {w: r for step, w, r, _ in ended if step == k}  # those four and any that failed on their own there
     assert set(worlds) <= set(at_k) and len({at_k[w] for w in worlds}) == 4
+    # steps 0 to k, then k + 1 (whose physics ends in the reset) to k + 3
+    assert [(step, length) for step, w, _, length in ended if w == 3 and step < 16] == [(k, k + 1), (k + 3, 3)]
     for tag, column in (("charts/episodic_return", 2), ("charts/episodic_length", 3)):
         logged = scalars[tag]
         assert [s for s, _ in logged] == [(step + 1) * 32 for step, *_ in ended]  # one point an episode
