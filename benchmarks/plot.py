@@ -1,6 +1,6 @@
 """Turn a folder of runs into the paper's figures and tables.
 
-    python benchmarks/plot.py runs --out figures [--smooth 10]
+    python benchmarks/plot.py runs --out figures [--smooth 10] [--env-ids ...] [--methods ...] [--reference CSV]
 
 Reads the TensorBoard event files under RUNS (tensorboard's own reader), one run per folder named
 as the scripts name them, `<env>__<method>__<seed>__<unix time>` (the method is the run's exp_name;
@@ -96,14 +96,16 @@ def task_id(env_slug):
     return "dm_control/" + env_slug[len("dm_control-"):] if env_slug.startswith("dm_control-") else env_slug
 
 
-def load_runs(root):
+def load_runs(root, env_ids=None, methods=None):
     """{(task, method): {seed: scalars}}, with one run per seed, and {(task, method, seed): (last step, the schedule's
-    total or None, state or "")} from the run's status.json."""
+    total or None, state or "")} from the run's status.json; only of `env_ids` and `methods` when given."""
     found = {}
     for run_dir in run_dirs(root):
         parts = run_dir.name.split("__")
         if len(parts) != 4 or not parts[2].isdigit():
             print(f"[plot] skipped {run_dir}: not named <env>__<method>__<seed>__<time>", file=sys.stderr)
+            continue
+        if env_ids and task_id(parts[0]) not in env_ids or methods and parts[1] not in methods:
             continue
         scalars = read_scalars(run_dir)
         key = (task_id(parts[0]), parts[1], int(parts[2]))
@@ -486,13 +488,16 @@ def main(argv=None):
     parser.add_argument("--out", default="figures", help="the folder for the figures and tables")
     parser.add_argument("--smooth", type=int, default=1, help="running mean over this many points of each run")
     parser.add_argument("--reps", type=int, default=10000, help="bootstrap resamples of the aggregates")
+    parser.add_argument("--env-ids", nargs="+", help="only these tasks (one figure of a folder shared by several)")
+    parser.add_argument("--methods", nargs="+", help="only these methods (the run folders' method names)")
     parser.add_argument("--reference", help="a CSV of published final returns to put beside the table's "
                         "(task, method, mean, std, seeds, steps, source)")
     args = parser.parse_args(argv)
     reference = read_reference(args.reference) if args.reference else None
-    runs, progress = load_runs(args.runs)
+    runs, progress = load_runs(args.runs, args.env_ids, args.methods)
     if not runs:
-        sys.exit(f"error: no runs (TensorBoard event files) under {args.runs}")
+        sys.exit(f"error: no runs (TensorBoard event files) under {args.runs}"
+                 + (" of the --env-ids and --methods given" if args.env_ids or args.methods else ""))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     methods = method_order(runs)

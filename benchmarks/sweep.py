@@ -145,8 +145,9 @@ PRESETS = {
     "table3": ("Table 3: DeepMind Control, PPO vs RAD, DrAC and RPO", ["ppo", "rad", "drac", "rpo"], TABLE3_TASKS),
     "dmc": ("figures 1, 6: every DeepMind Control task, PPO vs RPO", ["ppo", "rpo"], all_dmc_tasks),
     "gym": ("figure 7: Gym Pendulum and BipedalWalker, PPO vs RPO", ["ppo", "rpo"], GYM),
+    # RPO at 0.5 is `rpo`, as in `anneal`: on one --out the two presets share their PPO and RPO runs
     "mujoco": ("figures 10, 11: Gym MuJoCo v4, PPO vs RPO at alpha 0.5 and 0.01",
-               ["ppo", "rpo_alpha0.5", "rpo_alpha0.01"], MUJOCO_V4),
+               ["ppo", "rpo", "rpo_alpha0.01"], MUJOCO_V4),
     "pybullet": ("figure 9: PyBullet (Ant, Minitaur and the other tasks), PPO vs RPO", ["ppo", "rpo"], pybullet_tasks),
     "entropy": ("figures 2, 12, 13: PPO's entropy coefficients vs RPO on DeepMind Control",
                 [f"ppo_ent{c:g}" for c in ENT_COEFS] + ["rpo"], TABLE3_TASKS),

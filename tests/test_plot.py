@@ -62,6 +62,13 @@ def test_plot_figures_table_and_aggregates(tmp_path):
     assert 0 <= float(aggregates["rpo > ppo", "P(improvement)"]["estimate"]) <= 1
     assert "stratified-bootstrap" in (figures / "aggregates.md").read_text()
 
+    # one figure of a shared folder: --env-ids and --methods keep only theirs
+    from benchmarks import plot
+
+    only, progress = plot.load_runs(runs, env_ids=["dm_control/pendulum-swingup-v0"], methods=["rpo"])
+    assert list(only) == [("dm_control/pendulum-swingup-v0", "rpo")] and sorted(only[list(only)[0]]) == [1, 2]
+    assert {k[:2] for k in progress} == set(only)
+
 
 def test_curves_band_is_the_sample_std_and_a_sweeps_coefficients_are_ordered(tmp_path, monkeypatch):
     """The curve band is the table's standard deviation (ddof 1), said in the title; a sweep's coefficients

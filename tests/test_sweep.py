@@ -65,6 +65,9 @@ def test_presets():
     assert sorted(flag(c, "--ent-coefs") for c in entropy if "--ent-coefs" in c) == sorted(
         ["0", "0.01", "0.05", "0.5", "1", "10"])
     assert len(dry_run("--preset", "dmc", "--seeds", "1")) == 2 * 51
+    mujoco, anneal = ({(flag(c, "--env-id"), flag(c, "--exp-name")) for c in dry_run("--preset", p, "--seeds", "1")}
+                      for p in ("mujoco", "anneal"))
+    assert {m for _, m in mujoco & anneal} == {"ppo", "rpo"}  # figures 10, 11 and 4 on one --out: no run twice
 
 
 def test_preset_names_a_missing_script(monkeypatch):
