@@ -47,7 +47,10 @@ LAST_EPISODES = 10
 FINAL = (f"final return: the mean of the last {LAST_EPISODES} logged episodic returns of each run (one an episode); "
          "mean ± std over seeds (n)")
 # fixed colours: a method looks the same in every figure; others get one from their name
-COLORS = {"ppo": "tab:blue", "rpo": "tab:red", "rad": "tab:green", "drac": "tab:purple", "rpo_anneal": "tab:orange"}
+COLORS = {"ppo": "tab:blue", "rpo": "tab:red", "rad": "tab:green", "drac": "tab:purple", "rpo_anneal": "tab:orange",
+          # the dists preset (figure 5): PPO's in blues, RPO's in reds and browns, the Gaussian as PPO and RPO
+          "ppo_normal": "tab:blue", "rpo_normal": "tab:red", "ppo_laplace": "tab:cyan", "rpo_laplace": "tab:pink",
+          "ppo_gumbel": "navy", "rpo_gumbel": "tab:brown"}
 PALETTE = ["tab:pink", "tab:olive", "tab:cyan", "gold", "navy", "teal", "crimson", "indigo", "sienna", "lime"]
 # a sweep's coefficients, `<base>_ent<c>` (the entropy sweep's runs) and `<base>_alpha<a>` (the alpha preset's),
 # in one colormap each, ordered by value, the paper's values evenly spaced (others in between, on a log scale);
@@ -70,13 +73,20 @@ def coefficient(method):
 
 def colors_of(methods):
     """{method: colour}: the fixed colours; a sweep's coefficients along its colormap from low to high, at the same
-    place in every figure (so that 0.001 to 1000 read as a gradient); the rest a colour from their name."""
+    place in every figure (so that 0.001 to 1000 read as a gradient); the rest a colour from their name, the next
+    free one of the palette where an earlier method of the figure has it."""
     import matplotlib
 
     colors = {}
     for method in methods:
-        if method in COLORS or coefficient(method) is None:
-            colors[method] = COLORS.get(method, PALETTE[zlib.crc32(method.encode()) % len(PALETTE)])
+        if method in COLORS:
+            colors[method] = COLORS[method]
+            continue
+        if coefficient(method) is None:
+            start = zlib.crc32(method.encode())
+            taken = set(colors.values()) | {COLORS[m] for m in methods if m in COLORS}
+            free = [PALETTE[(start + i) % len(PALETTE)] for i in range(len(PALETTE))]
+            colors[method] = next((c for c in free if c not in taken), free[0])
             continue
         family, value = coefficient(method)
         name, known = FAMILY_COLORMAPS[family.rsplit("_", 1)[1]]

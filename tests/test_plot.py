@@ -113,6 +113,16 @@ def test_curves_band_is_the_sample_std_and_a_sweeps_coefficients_are_ordered(tmp
     assert plot.colors_of(["rpo_alpha0.5"]) == {"rpo_alpha0.5": alphas["rpo_alpha0.5"]}  # whatever else is plotted
     between = plot.colors_of(["rpo_alpha0.2"])["rpo_alpha0.2"]  # between 0.1 and 0.5, on a log scale
     assert between == plasma(0.9 * (2 + np.log10(2) / np.log10(5)) / 8)
+    # no two methods of one figure share a colour, but the same method by two names (ppo and ppo_normal): the dists
+    # preset's six (rpo_normal and ppo_gumbel both took crimson from their names), and unknown names, as many as
+    # the palette has colours
+    dists = [f"{b}_{d}" for b in ("ppo", "rpo") for d in ("normal", "laplace", "gumbel")]
+    named = [f"method{i}" for i in range(len(plot.PALETTE))] + ["ppo", "rpo"]
+    same = {frozenset({"ppo", "ppo_normal"}), frozenset({"rpo", "rpo_normal"})}
+    for methods in (dists, dists + ["ppo", "rpo", "rpo_anneal"], named):
+        colors = plot.colors_of(methods)
+        pairs = {frozenset({m, n}) for m in methods for n in methods if m != n and colors[m] == colors[n]}
+        assert pairs <= same, pairs
 
 
 def test_an_alpha_sweep_gets_its_figure_of_final_values_against_alpha(tmp_path):
