@@ -156,8 +156,9 @@ PRESETS = {
               dmc("quadruped-run", "walker-run")),
     "anneal": ("figures 4, 23, 24: RPO-Annealing on Gym MuJoCo v4, with PPO and RPO", ["ppo", "rpo", "rpo_anneal"],
                MUJOCO_V4),
+    # the Gaussian's are `ppo` and `rpo` (the scripts' default): on one --out they are the pybullet preset's runs
     "dists": ("figures 5, 16-19: Gaussian, Laplace and Gumbel, each with (RPO) and without (PPO) perturbation",
-              [f"{b}_{d}" for b in ("ppo", "rpo") for d in ("normal", "laplace", "gumbel")],
+              ["ppo", "rpo"] + [f"{b}_{d}" for b in ("ppo", "rpo") for d in ("laplace", "gumbel")],
               GYM + ["HalfCheetah-v4", "Hopper-v4", "Walker2d-v4", "Ant-v4", "AntBulletEnv-v0", "HopperBulletEnv-v0"]),
     "isaacgym": ("figure 8: IsaacGym's Cartpole and BallBalance as batched MuJoCo worlds, PPO vs RPO, 100M steps",
                  ["ppo_batched", "rpo_batched"], ["Cartpole", "BallBalance"]),

@@ -59,8 +59,8 @@ def test_presets():
     alpha = dry_run("--preset", "alpha", "--seeds", "1")
     assert {flag(c, "--rpo-alpha") for c in alpha if "--rpo-alpha" in c} >= {"0.001", "0.5", "1000"}
     dists = dry_run("--preset", "dists", "--seeds", "1", "--env-ids", "Hopper-v4")
-    assert sorted((flag(c, "--exp-name"), flag(c, "--dist")) for c in dists) == sorted(
-        (f"{b}_{d}", d) for b in ("ppo", "rpo") for d in ("normal", "laplace", "gumbel"))
+    assert sorted((flag(c, "--exp-name"), flag(c, "--dist") if "--dist" in c else "normal") for c in dists) == sorted(
+        (b if d == "normal" else f"{b}_{d}", d) for b in ("ppo", "rpo") for d in ("normal", "laplace", "gumbel"))
     entropy = dry_run("--preset", "entropy", "--seeds", "1", "--env-ids", "dm_control/walker-stand-v0")
     assert sorted(flag(c, "--ent-coefs") for c in entropy if "--ent-coefs" in c) == sorted(
         ["0", "0.01", "0.05", "0.5", "1", "10"])
@@ -68,6 +68,9 @@ def test_presets():
     mujoco, anneal = ({(flag(c, "--env-id"), flag(c, "--exp-name")) for c in dry_run("--preset", p, "--seeds", "1")}
                       for p in ("mujoco", "anneal"))
     assert {m for _, m in mujoco & anneal} == {"ppo", "rpo"}  # figures 10, 11 and 4 on one --out: no run twice
+    dists, pybullet = ({(flag(c, "--env-id"), flag(c, "--exp-name")) for c in dry_run(
+        "--preset", p, "--seeds", "1", "--env-ids", "AntBulletEnv-v0")} for p in ("dists", "pybullet"))
+    assert dists & pybullet == pybullet  # figure 9's Ant runs are figure 5's Gaussian ones
 
 
 def test_preset_names_a_missing_script(monkeypatch):
