@@ -718,12 +718,13 @@ def check_args(args):
         args.resume or args.eval_model) else {}
     # the simulator the run so far stepped, on --resume (checkpoints from before --engine: warp); older ones say "auto"
     stepped = saved.get("engine", "warp") if args.resume else None
-    versions, made = TASKS[args.env_id].versions, saved.get("task_version", 1)
+    trained = saved.get("env_id", args.env_id)  # the file's task (--eval-model may name another)
+    versions, made = TASKS.get(trained, TASKS[args.env_id]).versions, saved.get("task_version", 1)
     if saved and made != len(versions):  # a policy trained on other inputs, or other physics
-        sys.exit(f"error: {args.resume or args.eval_model} is of {args.env_id} version {made} "
+        sys.exit(f"error: {args.resume or args.eval_model} is of {trained} version {made} "
                  f"({versions[made - 1] if 0 < made <= len(versions) else 'unknown here'}); this script runs version "
                  f"{len(versions)} ({versions[-1]}): start a new run, or use the commit that wrote it")
-    args.task_version = len(versions)
+    args.task_version = len(TASKS[args.env_id].versions)
     if args.engine == "mujoco" and on_gpu:
         sys.exit("error: --engine mujoco steps the worlds on the CPU; add --no-cuda, or use --engine warp on the GPU"
                  + (" (the run so far stepped mujoco, on the CPU)" if stepped == "mujoco" else ""))

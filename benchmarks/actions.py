@@ -2,13 +2,14 @@
 
     python benchmarks/actions.py runs --tasks Ant-v4 Reacher-v4 --episodes 3 [--out actions.md]
 
-For every run folder under RUNS (named `<env>__<method>__<seed>__<time>`, as plot.py reads them) that holds a
-`checkpoint.pt`, loads the agent and its frozen observation normalization as the checkpoint has them, and plays
+For every run folder under RUNS (named `<env>__<method>__<seed>__<time>`, with TensorBoard event files, as plot.py
+reads them) that holds a `checkpoint.pt` of a gymnasium task (the batched script's are skipped), loads the agent and its frozen observation normalization as the checkpoint has them, and plays
 `--episodes` episodes of the policy the rollout samples (unperturbed: RPO perturbs only in the update) on a new env
-of the scripts' own chain. Per task and method, mean ± sample std over seeds of each run's:
-- `std`: the scale of the action distribution (`exp(actor_logstd)`; the same in every state), its geometric mean
-  over the action's dimensions, and its largest dimension;
-- `|loc|`: the mean absolute location (the mean action of a Normal or a Laplace);
+of the scripts' own chain; a seed run twice counts once, the run that got furthest. Per task and method, mean ±
+sample std over seeds of each run's:
+- `scale`: the action distribution's scale (`exp(actor_logstd)`, the same in every state: a Normal's std, a
+  Laplace's b, a Gumbel's beta), its geometric mean over the action's dimensions, and its largest dimension;
+- `|loc|`: the mean absolute location, over steps and dimensions (the mean action of a Normal or a Laplace);
 - `clipped`: the share of sampled action components outside the action space's bounds, which ClipAction clips;
 - `ctrl`: the env's own control reward per step (info's `reward_ctrl` or `reward_quadctrl`, Gym MuJoCo's
   penalty on the squared action, after the clip), where the env reports one;
@@ -31,7 +32,7 @@ CTRL_KEYS = ("reward_ctrl", "reward_quadctrl")  # Gym MuJoCo's control-cost term
 
 
 def measure(run_dir, episodes, seed=0):
-    """{std, std_max, loc, clipped, ctrl, return} of the run's checkpoint: `episodes` episodes of its sampled
+    """{scale, scale_max, loc, clipped, ctrl, return} of the run's checkpoint: `episodes` episodes of its sampled
     policy; ctrl is nan where the env reports no control reward."""
     import gymnasium as gym
     import torch
@@ -65,7 +66,7 @@ def measure(run_dir, episodes, seed=0):
             returns.append(float(info["episode"]["r"]))
             obs, _ = env.reset()
     env.close()
-    return {"std": float(np.exp(np.log(scale).mean())), "std_max": float(scale.max()), "loc": float(np.mean(locs)),
+    return {"scale": float(np.exp(np.log(scale).mean())), "scale_max": float(scale.max()), "loc": float(np.mean(locs)),
             "clipped": float(np.mean(clipped)), "ctrl": float(np.mean(ctrl)), "return": float(np.mean(returns))}
 
 
@@ -87,27 +88,33 @@ def main(argv=None):
     args = parser.parse_args(argv)
     if args.episodes < 1:
         sys.exit(f"error: --episodes {args.episodes}: give at least 1")
-    found = defaultdict(dict)
+    import rpo_continuous as script
+    from benchmarks.plot import task_id
+
+    found, reached = defaultdict(dict), {}
     for run_dir in run_dirs(args.runs):
         parts = run_dir.name.split("__")
-        if len(parts) != 4 or not (run_dir / "checkpoint.pt").exists():
+        if len(parts) != 4 or not parts[2].isdigit() or not (run_dir / "checkpoint.pt").exists():
             continue
-        task = parts[0].replace("dm_control-", "dm_control/", 1)
-        if not args.tasks or task in args.tasks:
-            found[task, parts[1]][int(parts[2])] = run_dir
+        task, method, seed = task_id(parts[0]), parts[1], int(parts[2])
+        checkpoint = script.load_file(run_dir / "checkpoint.pt")
+        if "engine" in checkpoint["args"] or args.tasks and task not in args.tasks:  # the batched script's, or not asked
+            continue
+        if checkpoint["global_step"] > reached.get((task, method, seed), -1):  # the run that got furthest
+            found[task, method][seed], reached[task, method, seed] = run_dir, checkpoint["global_step"]
     if not found:
         sys.exit(f"error: no run folder with a checkpoint.pt under {args.runs}"
                  + (f" for {', '.join(args.tasks)}" if args.tasks else ""))
     lines = [f"_each run's last checkpoint, {args.episodes} episodes of its sampled (unperturbed) policy; mean ± "
-             "sample std over seeds (n); std: the action scale's geometric mean over dimensions (its largest "
-             "dimension's); clipped: the share of sampled components outside the action bounds; ctrl: the env's "
+             "sample std over seeds (n); scale: the action distribution's scale, its geometric mean over dimensions "
+             "(its largest dimension's); clipped: the share of sampled components outside the action bounds; ctrl: the env's "
              "control reward per step_", "",
-             "| task | method | n | std (largest) | mean abs loc | clipped | ctrl per step | return |",
+             "| task | method | n | scale (largest) | mean abs loc | clipped | ctrl per step | return |",
              "|---|---|---|---|---|---|---|---|"]
     for (task, method), seeds in sorted(found.items()):
         rows = [measure(run_dir, args.episodes) for _, run_dir in sorted(seeds.items())]
         col = {k: [r[k] for r in rows] for k in rows[0]}
-        lines.append(f"| {task} | {method} | {len(rows)} | {cell(col['std'], 2)} ({cell(col['std_max'], 2)}) | "
+        lines.append(f"| {task} | {method} | {len(rows)} | {cell(col['scale'], 2)} ({cell(col['scale_max'], 2)}) | "
                      f"{cell(col['loc'], 2)} | {cell(col['clipped'], 3)} | {cell(col['ctrl'], 3)} | "
                      f"{cell(col['return'], 1)} |")
         print(lines[-1], flush=True)

@@ -23,8 +23,8 @@ as the scripts name them, `<env>__<method>__<seed>__<unix time>` (the method is 
   normalized scores with 95% stratified-bootstrap intervals, and the probability that RPO improves on
   each other method (needs the `benchmarks` extra's rliable).
 With `--reference FILE`, a CSV of published final returns (columns task, method, mean, std, seeds, steps,
-source), table.md gets each referenced method's published figure in a column beside its own, labelled with its
-source and step count (several rows of one task and method: one cell, " / " between them).
+source), table.md gets a column for each method, source and step count of it, `method: source, steps`, right after
+the method's own (several rows of one task there: one cell, " / " between them).
 """
 
 import argparse
@@ -293,8 +293,8 @@ def mean_cell(mean, std, n, digits=2, note=""):
 
 
 def read_reference(path):
-    """{method: (label, {task: cell})} of a CSV of published final returns (task, method, mean, std, seeds, steps,
-    source), or a one-line exit naming what is wrong."""
+    """[(method, label, {task: cell})], a column for each (method, source, steps) of a CSV of published final returns
+    (task, method, mean, std, seeds, steps, source), or a one-line exit naming what is wrong."""
     columns = ["task", "method", "mean", "std", "seeds", "steps", "source"]
     try:
         with open(path, newline="") as f:
@@ -304,12 +304,12 @@ def read_reference(path):
         reference = {}
         for r in rows:
             label = f"{r['method']}: {r['source']}, {short(float(r['steps']))}"
-            cells = reference.setdefault(r["method"], (label, {}))[1]
+            cells = reference.setdefault((r["method"], label), {})
             cell = f"{float(r['mean']):.2f} ± {float(r['std']):.2f} ({int(r['seeds'])})"
             cells[r["task"]] = f"{cells[r['task']]} / {cell}" if r["task"] in cells else cell
     except (OSError, ValueError, KeyError, TypeError) as e:
         sys.exit(f"error: cannot read the reference {path} ({e}); give a CSV with the columns {', '.join(columns)}")
-    return reference
+    return [(method, label, cells) for (method, label), cells in reference.items()]
 
 
 def write_table(rows, methods, out, progress=None, reference=None):
@@ -317,16 +317,16 @@ def write_table(rows, methods, out, progress=None, reference=None):
     notes = {(r[0], r[1]): stopped_note(progress or {}, r[0], r[1]) for r in rows}
     cell = {(r[0], r[1]): mean_cell(r[3], r[4], r[2], note=notes[r[0], r[1]]) for r in rows}
     caption = FINAL + (f"; {STOPPED}" if any(notes.values()) else "")
-    columns = [(m, lambda t, m=m: cell.get((t, m), "–")) for m in methods]
-    for m, (label, published) in (reference or {}).items():  # beside the method's own column, or last
-        at = next((i + 1 for i, (c, _) in enumerate(columns) if c == m), len(columns))
-        columns.insert(at, (label, lambda t, published=published: published.get(t, "–")))
+    columns = [(m, m, lambda t, m=m: cell.get((t, m), "–")) for m in methods]
+    for m, label, published in reference or []:  # after the method's own column and its earlier references, or last
+        at = max((i + 1 for i, (method, _, _) in enumerate(columns) if method == m), default=len(columns))
+        columns.insert(at, (m, label, lambda t, published=published: published.get(t, "–")))
     if reference:
         caption += ("; a column `method: source, steps` holds published final returns, mean ± std (seeds), at "
                     "their own step counts")
-    lines = [f"_{caption}_", "", "| task | " + " | ".join(c for c, _ in columns) + " |",
+    lines = [f"_{caption}_", "", "| task | " + " | ".join(label for _, label, _ in columns) + " |",
              "|" + "---|" * (len(columns) + 1)]
-    lines += [f"| {t} | " + " | ".join(value(t) for _, value in columns) + " |" for t in tasks]
+    lines += [f"| {t} | " + " | ".join(value(t) for _, _, value in columns) + " |" for t in tasks]
     (out / "table.md").write_text("\n".join(lines) + "\n")
     with open(out / "table.csv", "w", newline="") as f:
         writer = csv.writer(f)

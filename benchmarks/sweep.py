@@ -321,6 +321,10 @@ def progress_of(job, folder):
     return status
 
 
+# what the runs of older scripts did not record, as the scripts read its absence
+UNRECORDED = {"task_version": 1}  # the batched script's tasks: a file without one is of version 1
+
+
 def changed_args(job, out, resolved):
     """{field: (recorded, now)} where a run folder of the job records other arguments than the sweep's command of it
     resolves to, the fields that --resume may change aside (--stop-after among them: a larger one extends the run),
@@ -329,6 +333,7 @@ def changed_args(job, out, resolved):
     for folder in job.run_folders(out):
         recorded = recorded_args(job, folder)
         if recorded is not None:
+            recorded = {**{k: v for k, v in UNRECORDED.items() if k in resolved}, **recorded}
             diff = {k: (recorded.get(k, "(absent)"), resolved.get(k, "(absent)")) for k in {*recorded, *resolved}
                     if k not in ignored and recorded.get(k, "(absent)") != resolved.get(k, "(absent)")}
             if diff:
@@ -347,7 +352,9 @@ def refuse_changed(out, jobs, resolved):
         return
     job, diff = changed[0]
     flags = {k: v for k, v in diff.items() if k not in DERIVED}
-    said = "; ".join(f"--{k.replace('_', '-')} {then} then, {now} now" for k, (then, now) in (flags or diff).items())
+    fields = {f.name for f in dataclasses.fields(script_module(job.method.script).Args)}  # the rest: not flags
+    said = "; ".join(f"{'--' + k.replace('_', '-') if k in fields else k} {then} then, {now} now"
+                     for k, (then, now) in (flags or diff).items())
     more = f" (and {len(changed) - 1} more jobs)" if len(changed) > 1 else ""
     sys.exit(f"error: job {job.name}{more} in {out} ran other arguments ({said}); to run this one, pick another "
              f"--out, or remove {paths(out, job)[1]} and the job's run folders {out / job.run_prefix()}*, or rerun "

@@ -782,6 +782,14 @@ def test_a_checkpoint_of_an_older_ball_balance_is_refused_in_one_line(tmp_path, 
             "contacts): start a new run, or use the commit that wrote it")
         assert parsed("BallBalance", flag, task_version=2)[1].task_version == 2
         assert parsed("Cartpole", flag)[1].task_version == 1
+        with pytest.raises(SystemExit) as refused:  # a version this script does not know (a newer commit's)
+            parsed("BallBalance", flag, task_version=3)
+        assert "is of BallBalance version 3 (unknown here); this script runs version 2" in refused.value.code
+    # a BallBalance model evaluated on Cartpole is judged by its own task's versions (then fails as another task)
+    path = tmp_path / "ball.pt"
+    torch.save({"args": {"env_id": "BallBalance", "engine": "mujoco", "task_version": 2}}, path)
+    monkeypatch.setattr(sys, "argv", [SCRIPT, "--eval-model", str(path), "--env-id", "Cartpole", "--no-cuda"])
+    assert B.parse_args().task_version == 1
 
 
 def test_a_mujoco_warp_of_another_minor_version_than_mujoco_is_one_line(monkeypatch):

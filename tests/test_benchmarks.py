@@ -39,10 +39,13 @@ def test_a_baseline_checkout_runs_beside_the_current_scripts(tmp_path):
 
 
 def test_actions_measures_the_scale_and_the_clipped_share_of_a_known_policy(tmp_path):
-    """benchmarks/actions.py against closed forms: a Normal policy of location -0.25 and scale 3 on Pendulum-v1
-    (bounds +-2) has std 3 and samples outside the bounds with probability Phi(-1.75 / 3) + 1 - Phi(2.25 / 3) = 0.506;
-    at scale 0.5, 0.0002. A wrong bound (ClipAction's widened space), the location's abs, or the scale from the wrong
-    parameter fails it."""
+    """benchmarks/actions.py against closed forms, on Reacher-v4 (2 actions in +-1, a control reward -|clip(a)|^2):
+    the stored normalization's mean of 1000 sends every observation to the clip at -10 (frozen; it would move if the
+    env updated it, and not clip with mean and var swapped), so the location is the actor's at -10 everywhere; the
+    scales 0.5 and 2 have a geometric mean of 1 and a largest of 2. The share of sampled components outside the
+    bounds and the control reward per step are then a Normal's, computed here by quadrature. Pendulum-v1 reports
+    no control reward: nan. A wrong bound (ClipAction's widened space), a location without its abs, the largest
+    scale for the geometric mean, or the control term's key missing fails it."""
     import numpy as np
     import torch
 
@@ -50,24 +53,34 @@ def test_actions_measures_the_scale_and_the_clipped_share_of_a_known_policy(tmp_
     import rpo_continuous as script
     from benchmarks import actions
 
-    for scale in (3.0, 0.5):
-        agent = script.Agent(3, 1, "normal", 0.5)
+    def checkpoint_of(env_id, obs_dim, scales, folder):
+        torch.manual_seed(0)
+        agent = script.Agent(obs_dim, len(scales), "normal", 0.5)
         with torch.no_grad():
-            agent.actor_logstd.fill_(np.log(scale))
-            agent.actor_mean[-1].weight.zero_()
-            agent.actor_mean[-1].bias.fill_(-0.25)  # the location everywhere
-        run = tmp_path / f"Pendulum-v1__rpo__1__{int(scale * 10)}"
+            agent.actor_logstd.copy_(torch.tensor(scales).log()[None])
+            agent.actor_mean[-1].weight.mul_(100.0)  # the observation's part of the location about 0.1
+            agent.actor_mean[-1].bias.copy_(torch.tensor([-0.6, 0.9][:len(scales)]))  # of both signs, of order 1
+            loc = agent.actor_mean(torch.full((1, obs_dim), -10.0))[0].numpy()
+        run = tmp_path / folder
         run.mkdir()
-        stats = (np.zeros(3), np.ones(3), 1.0)
-        torch.save({"args": {"env_id": "Pendulum-v1", "gamma": 0.99, "dist": "normal"}, "agent": agent.state_dict(),
-                    "rpo_alpha": 0.5, "normalization": [(stats, (np.zeros(1), np.ones(1), 1.0, np.zeros(1)))]},
-                   run / "checkpoint.pt")
-        got = actions.measure(run, episodes=4)  # 800 steps
-        assert got["std"] == pytest.approx(scale) and got["std_max"] == pytest.approx(scale)
-        assert got["loc"] == pytest.approx(0.25)
-        # location -0.25: P(a < -2) + P(a > 2) for N(-0.25, scale)
-        from math import erf, sqrt
-        phi = lambda x: 0.5 * (1 + erf(x / sqrt(2)))  # noqa: E731
-        exact = phi((-2 + 0.25) / scale) + 1 - phi((2 + 0.25) / scale)
-        assert got["clipped"] == pytest.approx(exact, abs=4 * np.sqrt(exact * (1 - exact) / 800) + 1e-3)
-        assert np.isnan(got["ctrl"]) and got["return"] < 0  # Pendulum reports no control term; its rewards are <= 0
+        stats_ = (np.full(obs_dim, 1000.0), np.ones(obs_dim), 1.0)
+        torch.save({"args": {"env_id": env_id, "gamma": 0.99, "dist": "normal"}, "agent": agent.state_dict(),
+                    "rpo_alpha": 0.5, "global_step": 0,
+                    "normalization": [(stats_, (np.zeros(1), np.ones(1), 1.0, np.zeros(1)))]}, run / "checkpoint.pt")
+        return run, loc
+
+    scales = [0.5, 2.0]
+    run, loc = checkpoint_of("Reacher-v4", 11, scales, "Reacher-v4__rpo__1__1")
+    got = actions.measure(run, episodes=8)  # 400 steps
+    assert got["scale"] == pytest.approx(1.0) and got["scale_max"] == pytest.approx(2.0)
+    assert got["loc"] == pytest.approx(np.abs(loc).mean(), rel=1e-4) and np.abs(loc).mean() > 1.5 * abs(loc.mean())
+    a = np.linspace(-30, 30, 600_001)  # the Normals' densities on a grid: their integrals to 1e-6
+    densities = [np.exp(-0.5 * ((a - m) / s) ** 2) / (s * np.sqrt(2 * np.pi)) for m, s in zip(loc, scales)]
+    outside = np.mean([np.trapezoid(d * (np.abs(a) > 1), a) for d in densities])
+    squared = [np.trapezoid(d * np.clip(a, -1, 1) ** 2, a) for d in densities]
+    n = 400 * 2
+    assert got["clipped"] == pytest.approx(outside, abs=4 * np.sqrt(outside * (1 - outside) / n))
+    assert got["ctrl"] == pytest.approx(-sum(squared), abs=4 * np.sqrt(2 / 400))
+    run, _ = checkpoint_of("Pendulum-v1", 3, [1.0], "Pendulum-v1__rpo__1__1")
+    got = actions.measure(run, episodes=1)
+    assert np.isnan(got["ctrl"]) and got["return"] < 0  # Pendulum's rewards are <= 0

@@ -232,22 +232,23 @@ def test_stopped_note_is_the_least_step_of_the_largest_schedule():
 
 
 def test_a_reference_stands_beside_its_method_and_bad_files_exit_in_one_line(tmp_path):
-    """--reference: each published figure goes into a column right after the method's own, with its source and step
-    count; two rows of one task and method share a cell; a task or method without one gets a dash; a reference
-    method the runs lack goes last; a CSV without the columns exits naming them."""
+    """--reference: each method's published figures go into columns right after its own, one a source and step
+    count, labelled with them, in the file's order; two rows of one task there share a cell; a task or method without
+    one gets a dash; a reference method the runs lack goes last; a CSV without the columns exits naming them."""
     from benchmarks import plot
 
     path = tmp_path / "ref.csv"
     path.write_text("task,method,mean,std,seeds,steps,source\nT-v0,ppo,1.5,0.25,10,8000000,Pub\n"
-                    "T-v0,ppo,2,0.5,10,8000000,Pub\nT-v0,sac,9,1,5,1000000,Other\n")
+                    "T-v0,ppo,2,0.5,10,8000000,Pub\nT-v0,sac,9,1,5,1000000,Other\nT-v0,ppo,3,1,3,1000000,Other\n")
     runs, progress = synthetic(["ppo", "rpo"], stopped=set())
     runs[("U-v0", "ppo")] = runs[("T-v0", "ppo")]
     md = plot.write_table(plot.final_table(runs), plot.method_order(runs), tmp_path, progress,
                           plot.read_reference(path))
     header, _, t_row, u_row = md.splitlines()[2:]
-    assert header == "| task | ppo | ppo: Pub, 8.0M | rpo | sac: Other, 1.0M |"
-    assert t_row.split(" | ")[2:] == ["1.50 ± 0.25 (10) / 2.00 ± 0.50 (10)", "2.50 ± 0.71 (2)", "9.00 ± 1.00 (5) |"]
-    assert u_row.split(" | ")[2:] == ["–", "–", "– |"]
+    assert header == "| task | ppo | ppo: Pub, 8.0M | ppo: Other, 1.0M | rpo | sac: Other, 1.0M |"
+    assert t_row.split(" | ")[2:] == ["1.50 ± 0.25 (10) / 2.00 ± 0.50 (10)", "3.00 ± 1.00 (3)", "2.50 ± 0.71 (2)",
+                                      "9.00 ± 1.00 (5) |"]
+    assert u_row.split(" | ")[2:] == ["–", "–", "–", "– |"]
     path.write_text("task,method,mean\nT-v0,ppo,1\n")
     result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "plot.py"), str(tmp_path), "--reference",
                              str(path)], capture_output=True, text=True)

@@ -388,3 +388,22 @@ def test_the_pybullet_preset_names_minitaur_once_after_a_script_registered_it():
     load_script("ppo_continuous.py").import_env_family("MinitaurBulletEnv-v0")
     tasks = sweep.pybullet_tasks()
     assert len(tasks) == len(set(tasks)) and tasks[0] == "AntBulletEnv-v0" and tasks[-1] == "MinitaurBulletEnv-v0"
+
+
+def test_batched_runs_of_older_scripts_read_as_task_version_1(tmp_path):
+    """A batched run from before checkpoints recorded the task's version is of version 1, as the script reads it:
+    the sweep takes an old Cartpole run (still version 1) as its job's, and refuses an old BallBalance one (now
+    version 2) naming the version, not a flag that does not exist."""
+    out = tmp_path / "runs"
+    for task, said in (("Cartpole", None), ("BallBalance", "task_version 1 then, 2 now")):
+        job = sweep.Job(sweep.METHODS["ppo_batched"], task, 1, 1024, ("--num-envs", "8", "--engine", "mujoco"))
+        resolved = sweep.resolve(job.method.script, tuple(job.command(out)[2:]))
+        folder = out / f"{job.run_prefix()}1797000000"
+        folder.mkdir(parents=True)
+        old = {k: v for k, v in resolved.items() if k != "task_version"}  # what an older script recorded
+        (folder / "status.json").write_text(json.dumps({"state": "finished", "args": old}))
+        assert sweep.changed_args(job, out, resolved) == ({} if said is None else {"task_version": (1, 2)})
+        if said:
+            with pytest.raises(SystemExit) as refused:
+                sweep.refuse_changed(out, [job], {job.name: resolved})
+            assert f"({said})" in refused.value.code, refused.value.code
