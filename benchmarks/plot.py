@@ -19,6 +19,8 @@ as the scripts name them, `<env>__<method>__<seed>__<unix time>` (the method is 
 - `coefficients.png`, `coefficients.md`, `coefficients.csv`, when the runs hold a sweep of two or more
   coefficients (`rpo_alpha<a>`, `..._ent<c>`): final return and final entropy against the coefficient on
   a log axis, mean ± sample std over seeds, PPO and RPO at their defaults as dashed lines;
+- `comparisons.md`, `comparisons.csv`, when PPO ran: each other method against PPO on each task, the difference
+  of mean final returns, the share of seed pairs the method wins and an exact permutation test's p-value;
 - `aggregates.md`, `aggregates.csv`, `aggregates.png`, `improvement.png`: rliable's IQM and mean of
   normalized scores with 95% stratified-bootstrap intervals, and the probability that RPO improves on
   each other method (needs the `benchmarks` extra's rliable).
@@ -336,6 +338,62 @@ def write_table(rows, methods, out, progress=None, reference=None):
     return "\n".join(lines)
 
 
+def permutation_p(a, b, most=20000, seed=0):
+    """Two-sided p-value of the difference of means of a and b under exchangeable labels: exact over every split of
+    the pooled values when there are at most `most` of them (3 seeds against 3: 20 splits, so never below 0.1),
+    else from `most` random splits and the observed one ((k + 1) / (most + 1): never 0)."""
+    from itertools import combinations
+    from math import comb
+
+    pooled, n, observed = np.concatenate([a, b]), len(a), abs(np.mean(a) - np.mean(b))
+    exact = comb(len(pooled), n) <= most
+    if exact:
+        splits = [np.isin(np.arange(len(pooled)), chosen) for chosen in combinations(range(len(pooled)), n)]
+    else:
+        rng = np.random.default_rng(seed)
+        splits = [np.isin(np.arange(len(pooled)), rng.choice(len(pooled), n, replace=False)) for _ in range(most)]
+    diffs = np.array([abs(pooled[s].mean() - pooled[~s].mean()) for s in splits])
+    as_large = int(np.sum(diffs >= observed - 1e-9 * max(1.0, observed)))
+    return as_large / len(splits) if exact else (as_large + 1) / (len(splits) + 1)
+
+
+def comparison_rows(runs, baseline="ppo"):
+    """[(task, method, n, baseline's n, difference of mean final returns, pairs above, pairs, p)] of every other method
+    against `baseline` on each task both ran: `pairs above` counts the (seed, baseline seed) pairs in which the method's
+    final return is the higher (ties count a half), and p is `permutation_p`'s."""
+    rows = []
+    for (task, method), seeds in sorted(runs.items()):
+        if method == baseline or (task, baseline) not in runs:
+            continue
+        a = np.array([v for v in map(final_return, seeds.values()) if np.isfinite(v)])
+        b = np.array([v for v in map(final_return, runs[task, baseline].values()) if np.isfinite(v)])
+        if len(a) and len(b):
+            above = float(sum((x > y) + 0.5 * (x == y) for x in a for y in b))
+            rows.append((task, method, len(a), len(b), a.mean() - b.mean(), above, len(a) * len(b),
+                         permutation_p(a, b)))
+    return rows
+
+
+def write_comparisons(rows, out, progress=None, baseline="ppo"):
+    notes = {(r[0], r[1]): stopped_note(progress or {}, r[0], r[1]) for r in rows}
+    lines = [f"_each method against {baseline} on each task, by final return (the table's): the difference of the means, "
+             f"the share of (seed, {baseline} seed) pairs in which the method is the higher (ties a half), and the "
+             "two-sided permutation p-value of the difference (exact over every split of the pooled seeds: with 3 "
+             "seeds against 3 no split of 20 can give less than 0.1, so no difference can reach 0.05)"
+             + (f"; {STOPPED}" if any(notes.values()) else "") + "_", "",
+             f"| task | method | seeds (vs {baseline}) | difference | pairs above | p |", "|---|---|---|---|---|---|"]
+    lines += [f"| {t} | {m} | {n} ({nb}{'; ' * bool(notes[t, m])}{notes[t, m]}) | {d:+.2f} | {above:g}/{pairs} | "
+              f"{p:.3f} |" for t, m, n, nb, d, above, pairs, p in rows]
+    (out / "comparisons.md").write_text("\n".join(lines) + "\n")
+    with open(out / "comparisons.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["task", "method", "seeds", f"{baseline}_seeds", "difference", "pairs_above", "pairs", "p",
+                         "stopped_early"])
+        writer.writerows([(t, m, n, nb, f"{d:.4f}", f"{above:g}", pairs, f"{p:.4f}", notes[t, m])
+                          for t, m, n, nb, d, above, pairs, p in rows])
+    return "\n".join(lines)
+
+
 def coefficient_rows(runs):
     """[(family, task, method, value, n, return mean, return std, entropy mean, entropy std)] of each sweep of two
     or more coefficients on a task, by value; mean and sample std over seeds."""
@@ -520,6 +578,9 @@ def main(argv=None):
         print()
         print(write_coefficients(rows, out, progress))
         plot_coefficients(runs, rows, out / "coefficients.png", progress)
+    if comparisons := comparison_rows(runs):
+        print()
+        print(write_comparisons(comparisons, out, progress))
     summary = aggregates(runs, methods, out, args.reps, progress)
     if summary:
         print()

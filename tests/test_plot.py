@@ -255,3 +255,26 @@ def test_a_reference_stands_beside_its_method_and_bad_files_exit_in_one_line(tmp
     assert result.returncode == 1 and result.stderr.strip().splitlines() == [
         f"error: cannot read the reference {path} (it needs the columns task, method, mean, std, seeds, steps, "
         "source); give a CSV with the columns task, method, mean, std, seeds, steps, source"]
+
+
+def test_comparisons_against_ppo_are_an_exact_permutation_test(tmp_path):
+    """comparisons.md: 3 seeds of 4, 5, 6 against PPO's 1, 2, 3 differ by +3, win all 9 pairs, and only 2 of the
+    20 splits of the six (this one and its mirror) differ as much: p = 0.1, the least 3 against 3 can give; equal
+    seeds give p = 1 and half of the pairs; 3, 5 against 1, 3: 3.5 of 4 pairs, and 4 of the 6 splits (the two 3s
+    swapped too) differ by 2: p = 4/6. A one-sided p, a
+    p over splits that drop the observed one, or ties counted whole fails it."""
+    from benchmarks import plot
+
+    def runs_of(finals):
+        return {("T-v0", m): {s + 1: {"charts/episodic_return": [(0, v)]} for s, v in enumerate(values)}
+                for m, values in finals.items()}
+
+    rows = plot.comparison_rows(runs_of({"ppo": [1, 2, 3], "rpo": [4, 5, 6], "same": [1, 2, 3]}))
+    assert [(m, d, above, pairs, p) for _, m, _, _, d, above, pairs, p in rows] == [
+        ("rpo", 3.0, 9.0, 9, pytest.approx(0.1)), ("same", 0.0, 4.5, 9, 1.0)]
+    ((*_, d, above, pairs, p),) = plot.comparison_rows(runs_of({"ppo": [1, 3], "rpo": [3, 5]}))
+    assert (d, above, pairs, p) == (2.0, 3.5, 4, pytest.approx(4 / 6))
+    # sampled splits (2.7M exist): the observed one counts, so p is never 0
+    assert plot.permutation_p(np.arange(12.0), np.arange(12.0) + 100, most=500) == pytest.approx(1 / 501)
+    md = plot.write_comparisons(rows, tmp_path)
+    assert "| T-v0 | rpo | 3 (3) | +3.00 | 9/9 | 0.100 |" in md and (tmp_path / "comparisons.csv").exists()
