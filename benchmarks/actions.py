@@ -3,10 +3,11 @@
     python benchmarks/actions.py runs --tasks Ant-v4 Reacher-v4 --episodes 3 [--out actions.md]
 
 For every run folder under RUNS (named `<env>__<method>__<seed>__<time>`, with TensorBoard event files, as plot.py
-reads them) that holds a `checkpoint.pt` of a gymnasium task (the batched script's are skipped), loads the agent and its frozen observation normalization as the checkpoint has them, and plays
-`--episodes` episodes of the policy the rollout samples (unperturbed: RPO perturbs only in the update) on a new env
-of the scripts' own chain; a seed run twice counts once, the run that got furthest. Per task and method, mean ±
-sample std over seeds of each run's:
+reads them) that holds a `checkpoint.pt`, loads the agent and its frozen observation normalization as the
+checkpoint has them, and plays `--episodes` episodes of the policy the rollout samples (unperturbed: RPO perturbs
+only in the update) on a new env of the scripts' own chain (a batched script's run: one episode in each of
+`--episodes` new worlds, which clamp actions to [-1, 1]); a seed run twice counts once, the run that got furthest.
+Per task and method, mean ± sample std over seeds of each run's:
 - `scale`: the action distribution's scale (`exp(actor_logstd)`, the same in every state: a Normal's std, a
   Laplace's b, a Gumbel's beta), its geometric mean over the action's dimensions, and its largest dimension;
 - `|loc|`: the mean absolute location, over steps and dimensions (the mean action of a Normal or a Laplace);
@@ -31,6 +32,11 @@ from benchmarks.common import run_dirs  # noqa: E402
 CTRL_KEYS = ("reward_ctrl", "reward_quadctrl")  # Gym MuJoCo's control-cost terms of info (v4 and v5)
 
 
+def summary(scale, locs, clipped, ctrl, returns):
+    return {"scale": float(np.exp(np.log(scale).mean())), "scale_max": float(scale.max()), "loc": float(np.mean(locs)),
+            "clipped": float(np.mean(clipped)), "ctrl": float(np.mean(ctrl)), "return": float(np.mean(returns))}
+
+
 def measure(run_dir, episodes, seed=0):
     """{scale, scale_max, loc, clipped, ctrl, return} of the run's checkpoint: `episodes` episodes of its sampled
     policy; ctrl is nan where the env reports no control reward."""
@@ -41,6 +47,8 @@ def measure(run_dir, episodes, seed=0):
 
     checkpoint = script.load_file(script.checkpoint_file(str(run_dir)))
     args = checkpoint["args"]
+    if "engine" in args:  # rpo_continuous_batched.py's
+        return measure_batched(checkpoint, episodes, seed)
     script.import_env_family(args["env_id"])
     env = obs_norm = script.make_env(args["env_id"], 0, False, None, args["gamma"])()
     while not isinstance(obs_norm, gym.wrappers.NormalizeObservation):
@@ -66,8 +74,35 @@ def measure(run_dir, episodes, seed=0):
             returns.append(float(info["episode"]["r"]))
             obs, _ = env.reset()
     env.close()
-    return {"scale": float(np.exp(np.log(scale).mean())), "scale_max": float(scale.max()), "loc": float(np.mean(locs)),
-            "clipped": float(np.mean(clipped)), "ctrl": float(np.mean(ctrl)), "return": float(np.mean(returns))}
+    return summary(scale, locs, clipped, ctrl, returns)
+
+
+def measure_batched(checkpoint, episodes, seed):
+    """measure's figures for a run of the batched script: one episode in each of `episodes` new worlds on the CPU,
+    reset from `seed`, as its evaluation plays them but sampled; the tasks clamp actions to [-1, 1] and report no
+    control reward."""
+    import torch
+
+    import rpo_continuous_batched as batched
+
+    args = checkpoint["args"]
+    task = batched.TASKS[args["env_id"]]
+    envs = batched.make_envs(args["env_id"], episodes, seed, "cpu", args["engine"])
+    agent = batched.Agent(task.obs_dim, task.action_dim, args["dist"], checkpoint["rpo_alpha"], args["hidden"])
+    agent.load_state_dict(checkpoint["agent"])
+    torch.manual_seed(seed)
+    locs, clipped = [], []
+    obs, returns, finished = envs.reset(), torch.zeros(episodes), torch.zeros(episodes, dtype=torch.bool)
+    while not finished.all():
+        with torch.inference_mode():
+            dist = agent.get_dist(obs)
+            action = dist.sample()
+        locs.append(dist.loc[~finished].abs().mean().item())  # the worlds still in their first episode
+        clipped.append((action[~finished].abs() > 1).float().mean().item())
+        obs, _, done, (episode_return, _) = envs.step(action)
+        returns = torch.where(done & ~finished, episode_return, returns)
+        finished |= done
+    return summary(agent.actor_logstd.detach().exp()[0].numpy(), locs, clipped, [np.nan], returns.numpy())
 
 
 def cell(values, digits):
@@ -98,7 +133,7 @@ def main(argv=None):
             continue
         task, method, seed = task_id(parts[0]), parts[1], int(parts[2])
         checkpoint = script.load_file(run_dir / "checkpoint.pt")
-        if "engine" in checkpoint["args"] or args.tasks and task not in args.tasks:  # the batched script's, or not asked
+        if args.tasks and task not in args.tasks:
             continue
         if checkpoint["global_step"] > reached.get((task, method, seed), -1):  # the run that got furthest
             found[task, method][seed], reached[task, method, seed] = run_dir, checkpoint["global_step"]

@@ -84,3 +84,27 @@ def test_actions_measures_the_scale_and_the_clipped_share_of_a_known_policy(tmp_
     run, _ = checkpoint_of("Pendulum-v1", 3, [1.0], "Pendulum-v1__rpo__1__1")
     got = actions.measure(run, episodes=1)
     assert np.isnan(got["ctrl"]) and got["return"] < 0  # Pendulum's rewards are <= 0
+
+
+def test_actions_reads_a_batched_run_too(tmp_path):
+    """A run of the batched script: its Agent (256 units) on new Cartpole worlds, one episode each. A location of 0
+    and a scale of 3 sample outside the task's clamp [-1, 1] with probability 2 (1 - Phi(1/3)) = 0.739."""
+    import numpy as np
+    import torch
+
+    sys.path.insert(0, str(ROOT))
+    import rpo_continuous_batched as batched
+    from benchmarks import actions
+
+    agent = batched.Agent(4, 1, "normal", 0.5, 256)
+    with torch.no_grad():
+        agent.actor_logstd.fill_(np.log(3.0))
+        agent.actor_mean[-1].weight.zero_()
+    run = tmp_path / "Cartpole__rpo_batched__1__1"
+    run.mkdir()
+    torch.save({"args": {"env_id": "Cartpole", "engine": "mujoco", "dist": "normal", "hidden": 256},
+                "agent": agent.state_dict(), "rpo_alpha": 0.5, "global_step": 0}, run / "checkpoint.pt")
+    got = actions.measure(run, episodes=32)
+    assert got["scale"] == pytest.approx(3.0) and got["loc"] == pytest.approx(0.0, abs=1e-6)
+    assert got["clipped"] == pytest.approx(0.739, abs=0.05) and np.isnan(got["ctrl"])
+    assert -2 <= got["return"] < 100  # random pushes fail Cartpole early (-2 on failure, 1 a step at best)
