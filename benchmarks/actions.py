@@ -12,6 +12,9 @@ Per task and method, mean ± sample std over seeds of each run's:
   Laplace's b, a Gumbel's beta), its geometric mean over the action's dimensions, and its largest dimension;
 - `|loc|`: the mean absolute location, over steps and dimensions (the mean action of a Normal or a Laplace);
 - `clipped`: the share of sampled action components outside the action space's bounds, which ClipAction clips;
+- `log-prob`: the sampled actions' log-probability, summed over dimensions, under the policy and (in brackets)
+  under RPO's perturbed one, the location shifted by a fresh z ~ U(-alpha, alpha) as the update computes it (a
+  PPO run, alpha 0: the same): a ratio of the two far from 1 is what RPO's update sees;
 - `ctrl`: the env's own control reward per step (info's `reward_ctrl` or `reward_quadctrl`, Gym MuJoCo's
   penalty on the squared action, after the clip), where the env reports one;
 - `return`: the raw episodic return of these sampled episodes.
@@ -32,9 +35,18 @@ from benchmarks.common import run_dirs  # noqa: E402
 CTRL_KEYS = ("reward_ctrl", "reward_quadctrl")  # Gym MuJoCo's control-cost terms of info (v4 and v5)
 
 
-def summary(scale, locs, clipped, ctrl, returns):
+def summary(scale, locs, clipped, logps, ctrl, returns):
+    logp, logp_perturbed = np.mean(logps, 0)
     return {"scale": float(np.exp(np.log(scale).mean())), "scale_max": float(scale.max()), "loc": float(np.mean(locs)),
-            "clipped": float(np.mean(clipped)), "ctrl": float(np.mean(ctrl)), "return": float(np.mean(returns))}
+            "clipped": float(np.mean(clipped)), "logp": float(logp), "logp_perturbed": float(logp_perturbed),
+            "ctrl": float(np.mean(ctrl)), "return": float(np.mean(returns))}
+
+
+def log_probs(agent, obs, dist, action):
+    """The sampled actions' log-probabilities (summed over dimensions, averaged over the batch) under the policy
+    and under RPO's perturbed one (the update's: the location shifted by a fresh z ~ U(-alpha, alpha))."""
+    return (dist.log_prob(action).sum(-1).mean().item(),
+            agent.get_dist(obs, perturb=True).log_prob(action).sum(-1).mean().item())
 
 
 def measure(run_dir, episodes, seed=0):
@@ -60,12 +72,15 @@ def measure(run_dir, episodes, seed=0):
     agent.load_state_dict(checkpoint["agent"])
     torch.manual_seed(seed)
     scale = agent.actor_logstd.detach().exp()[0].numpy()
-    locs, clipped, ctrl, returns = [], [], [], []
+    locs, clipped, logps, ctrl, returns = [], [], [], [], []
     obs, _ = env.reset(seed=seed)
     while len(returns) < episodes:
         with torch.inference_mode():
-            dist = agent.get_dist(torch.as_tensor(obs[None]))
-            action = dist.sample()[0].numpy()
+            x = torch.as_tensor(obs[None])
+            dist = agent.get_dist(x)
+            sample = dist.sample()
+            logps.append(log_probs(agent, x, dist, sample))
+        action = sample[0].numpy()
         locs.append(np.abs(dist.loc[0].numpy()).mean())
         clipped.append(np.mean((action < low) | (action > high)))
         obs, _, terminated, truncated, info = env.step(action)
@@ -74,7 +89,7 @@ def measure(run_dir, episodes, seed=0):
             returns.append(float(info["episode"]["r"]))
             obs, _ = env.reset()
     env.close()
-    return summary(scale, locs, clipped, ctrl, returns)
+    return summary(scale, locs, clipped, logps, ctrl, returns)
 
 
 def measure_batched(checkpoint, episodes, seed):
@@ -91,18 +106,19 @@ def measure_batched(checkpoint, episodes, seed):
     agent = batched.Agent(task.obs_dim, task.action_dim, args["dist"], checkpoint["rpo_alpha"], args["hidden"])
     agent.load_state_dict(checkpoint["agent"])
     torch.manual_seed(seed)
-    locs, clipped = [], []
+    locs, clipped, logps = [], [], []
     obs, returns, finished = envs.reset(), torch.zeros(episodes), torch.zeros(episodes, dtype=torch.bool)
     while not finished.all():
         with torch.inference_mode():
             dist = agent.get_dist(obs)
             action = dist.sample()
+            logps.append(log_probs(agent, obs[~finished], agent.get_dist(obs[~finished]), action[~finished]))
         locs.append(dist.loc[~finished].abs().mean().item())  # the worlds still in their first episode
         clipped.append((action[~finished].abs() > 1).float().mean().item())
         obs, _, done, (episode_return, _) = envs.step(action)
         returns = torch.where(done & ~finished, episode_return, returns)
         finished |= done
-    return summary(agent.actor_logstd.detach().exp()[0].numpy(), locs, clipped, [np.nan], returns.numpy())
+    return summary(agent.actor_logstd.detach().exp()[0].numpy(), locs, clipped, logps, [np.nan], returns.numpy())
 
 
 def cell(values, digits):
@@ -142,15 +158,17 @@ def main(argv=None):
                  + (f" for {', '.join(args.tasks)}" if args.tasks else ""))
     lines = [f"_each run's last checkpoint, {args.episodes} episodes of its sampled (unperturbed) policy; mean ± "
              "sample std over seeds (n); scale: the action distribution's scale, its geometric mean over dimensions "
-             "(its largest dimension's); clipped: the share of sampled components outside the action bounds; ctrl: the env's "
-             "control reward per step_", "",
-             "| task | method | n | scale (largest) | mean abs loc | clipped | ctrl per step | return |",
-             "|---|---|---|---|---|---|---|---|"]
+             "(its largest dimension's); clipped: the share of sampled components outside the action bounds; log-prob: "
+             "of the sampled actions, summed over dimensions (under RPO's shifted location: the update's); ctrl: the "
+             "env's control reward per step_", "",
+             "| task | method | n | scale (largest) | mean abs loc | clipped | log-prob (shifted) | ctrl per step | "
+             "return |", "|---|---|---|---|---|---|---|---|---|"]
     for (task, method), seeds in sorted(found.items()):
         rows = [measure(run_dir, args.episodes) for _, run_dir in sorted(seeds.items())]
         col = {k: [r[k] for r in rows] for k in rows[0]}
         lines.append(f"| {task} | {method} | {len(rows)} | {cell(col['scale'], 2)} ({cell(col['scale_max'], 2)}) | "
-                     f"{cell(col['loc'], 2)} | {cell(col['clipped'], 3)} | {cell(col['ctrl'], 3)} | "
+                     f"{cell(col['loc'], 2)} | {cell(col['clipped'], 3)} | {cell(col['logp'], 2)} "
+                     f"({cell(col['logp_perturbed'], 2)}) | {cell(col['ctrl'], 3)} | "
                      f"{cell(col['return'], 1)} |")
         print(lines[-1], flush=True)
     if args.out:

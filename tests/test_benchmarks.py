@@ -81,6 +81,14 @@ def test_actions_measures_the_scale_and_the_clipped_share_of_a_known_policy(tmp_
     n = 400 * 2
     assert got["clipped"] == pytest.approx(outside, abs=4 * np.sqrt(outside * (1 - outside) / n))
     assert got["ctrl"] == pytest.approx(-sum(squared), abs=4 * np.sqrt(2 / 400))
+    # log N(a; loc, s) of a ~ N(loc, s): -log(s sqrt(2 pi e)) a dimension; with the location shifted by
+    # z ~ U(-0.5, 0.5) (RPO's update, the checkpoint's alpha), E (a - loc - z)^2 = s^2 + 0.5^2 / 3
+    variance = np.array(scales) ** 2
+    assert got["logp"] == pytest.approx(-0.5 * np.log(2 * np.pi * np.e * variance).sum(), abs=0.25)
+    shifted = -0.5 * (np.log(2 * np.pi * variance) + (variance + 0.25 / 3) / variance).sum()
+    assert got["logp_perturbed"] == pytest.approx(shifted, abs=0.3)
+    # the same actions: the difference, 0.5 sum(0.25 / 3 / s^2) = 0.177, is far less noisy (sd 0.03 over 400 steps)
+    assert got["logp"] - got["logp_perturbed"] == pytest.approx(0.5 * (0.25 / 3 / variance).sum(), abs=0.12)
     run, _ = checkpoint_of("Pendulum-v1", 3, [1.0], "Pendulum-v1__rpo__1__1")
     got = actions.measure(run, episodes=1)
     assert np.isnan(got["ctrl"]) and got["return"] < 0  # Pendulum's rewards are <= 0
@@ -107,4 +115,5 @@ def test_actions_reads_a_batched_run_too(tmp_path):
     got = actions.measure(run, episodes=32)
     assert got["scale"] == pytest.approx(3.0) and got["loc"] == pytest.approx(0.0, abs=1e-6)
     assert got["clipped"] == pytest.approx(0.739, abs=0.05) and np.isnan(got["ctrl"])
+    assert got["logp"] == pytest.approx(-np.log(3 * np.sqrt(2 * np.pi * np.e)), abs=0.25)
     assert -2 <= got["return"] < 100  # random pushes fail Cartpole early (-2 on failure, 1 a step at best)
