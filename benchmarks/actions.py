@@ -43,15 +43,14 @@ def summary(scale, locs, clipped, logps, ctrl, returns):
 
 
 def log_probs(agent, obs, dist, action):
-    """The sampled actions' log-probabilities (summed over dimensions, averaged over the batch) under the policy
-    and under RPO's perturbed one (the update's: the location shifted by a fresh z ~ U(-alpha, alpha))."""
-    return (dist.log_prob(action).sum(-1).mean().item(),
-            agent.get_dist(obs, perturb=True).log_prob(action).sum(-1).mean().item())
+    """Each sampled action's log-probability (summed over dimensions) under the policy `dist` and under RPO's
+    perturbed one (the update's: the location shifted by a fresh z ~ U(-alpha, alpha))."""
+    return dist.log_prob(action).sum(-1), agent.get_dist(obs, perturb=True).log_prob(action).sum(-1)
 
 
 def measure(run_dir, episodes, seed=0):
-    """{scale, scale_max, loc, clipped, ctrl, return} of the run's checkpoint: `episodes` episodes of its sampled
-    policy; ctrl is nan where the env reports no control reward."""
+    """{scale, scale_max, loc, clipped, logp, logp_perturbed, ctrl, return} of the run's checkpoint: `episodes`
+    episodes of its sampled policy; ctrl is nan where the env reports no control reward."""
     import gymnasium as gym
     import torch
 
@@ -79,7 +78,7 @@ def measure(run_dir, episodes, seed=0):
             x = torch.as_tensor(obs[None])
             dist = agent.get_dist(x)
             sample = dist.sample()
-            logps.append(log_probs(agent, x, dist, sample))
+            logps.append([logp.item() for logp in log_probs(agent, x, dist, sample)])
         action = sample[0].numpy()
         locs.append(np.abs(dist.loc[0].numpy()).mean())
         clipped.append(np.mean((action < low) | (action > high)))
@@ -109,12 +108,13 @@ def measure_batched(checkpoint, episodes, seed):
     locs, clipped, logps = [], [], []
     obs, returns, finished = envs.reset(), torch.zeros(episodes), torch.zeros(episodes, dtype=torch.bool)
     while not finished.all():
+        live = ~finished  # the worlds still in their first episode
         with torch.inference_mode():
             dist = agent.get_dist(obs)
             action = dist.sample()
-            logps.append(log_probs(agent, obs[~finished], agent.get_dist(obs[~finished]), action[~finished]))
-        locs.append(dist.loc[~finished].abs().mean().item())  # the worlds still in their first episode
-        clipped.append((action[~finished].abs() > 1).float().mean().item())
+            logps.append([logp[live].mean().item() for logp in log_probs(agent, obs, dist, action)])
+        locs.append(dist.loc[live].abs().mean().item())
+        clipped.append((action[live].abs() > 1).float().mean().item())
         obs, _, done, (episode_return, _) = envs.step(action)
         returns = torch.where(done & ~finished, episode_return, returns)
         finished |= done
@@ -148,9 +148,9 @@ def main(argv=None):
         if len(parts) != 4 or not parts[2].isdigit() or not (run_dir / "checkpoint.pt").exists():
             continue
         task, method, seed = task_id(parts[0]), parts[1], int(parts[2])
-        checkpoint = script.load_file(run_dir / "checkpoint.pt")
         if args.tasks and task not in args.tasks:
             continue
+        checkpoint = script.load_file(run_dir / "checkpoint.pt")
         if checkpoint["global_step"] > reached.get((task, method, seed), -1):  # the run that got furthest
             found[task, method][seed], reached[task, method, seed] = run_dir, checkpoint["global_step"]
     if not found:
