@@ -43,8 +43,8 @@ def test_actions_measures_the_scale_and_the_clipped_share_of_a_known_policy(tmp_
     the stored normalization's mean of 1000 sends every observation to the clip at -10 (frozen; it would move if the
     env updated it, and not clip with mean and var swapped), so the location is the actor's at -10 everywhere; the
     scales 0.5 and 2 have a geometric mean of 1 and a largest of 2. The share of sampled components outside the
-    bounds and the control reward per step are then a Normal's, computed here by quadrature, and the log-probability
-    of the samples a Normal's entropy, less the shift's 0.5 sum(alpha^2 / 3 / s^2) under RPO's perturbed location.
+    bounds and the control reward per step are then a Normal's, computed here by quadrature; the samples' mean
+    log-probability is minus the Normal's entropy, and 0.5 sum(alpha^2 / 3 / s^2) lower under RPO's shifted location.
     Pendulum-v1 reports no control reward: nan. A wrong bound (ClipAction's widened space), a location without its
     abs, the largest scale for the geometric mean, the control term's key missing, or the shift left out fails it."""
     import numpy as np
