@@ -19,8 +19,9 @@ as the scripts name them, `<env>__<method>__<seed>__<unix time>` (the method is 
 - `coefficients.png`, `coefficients.md`, `coefficients.csv`, when the runs hold a sweep of two or more
   coefficients (`rpo_alpha<a>`, `..._ent<c>`): final return and final entropy against the coefficient on
   a log axis, mean ± sample std over seeds, PPO and RPO at their defaults as dashed lines;
-- `comparisons.md`, `comparisons.csv`, when PPO ran: each other method against PPO on each task, the difference
-  of mean final returns, the share of seed pairs the method wins and an exact permutation test's p-value;
+- `comparisons.md`, `comparisons.csv`, when PPO ran (`ppo`, or the batched script's `ppo_batched`): each other
+  method against it on each task, the difference of mean final returns, the share of seed pairs the method wins
+  and an exact permutation test's p-value;
 - `aggregates.md`, `aggregates.csv`, `aggregates.png`, `improvement.png`: rliable's IQM and mean of
   normalized scores with 95% stratified-bootstrap intervals, and the probability that RPO improves on
   each other method (needs the `benchmarks` extra's rliable).
@@ -617,9 +618,11 @@ def main(argv=None):
         print()
         print(write_coefficients(rows, out, progress))
         plot_coefficients(runs, rows, out / "coefficients.png", progress)
-    if comparisons := comparison_rows(runs):
+    # the batched script's PPO is `ppo_batched`: its RPO is compared with it as the other scripts' with `ppo`
+    baseline = "ppo" if any(m == "ppo" for _, m in runs) else "ppo_batched"
+    if comparisons := comparison_rows(runs, baseline):
         print()
-        print(write_comparisons(comparisons, out, progress))
+        print(write_comparisons(comparisons, out, progress, baseline))
     if args.at and (at_rows := at_steps_rows(runs, [int(x) for x in args.at])):
         print()
         print(write_at_steps(at_rows, out))

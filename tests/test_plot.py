@@ -259,7 +259,7 @@ def test_a_reference_stands_beside_its_method_and_bad_files_exit_in_one_line(tmp
         "source); give a CSV with the columns task, method, mean, std, seeds, steps, source"]
 
 
-def test_comparisons_against_ppo_are_an_exact_permutation_test(tmp_path):
+def test_comparisons_against_ppo_are_an_exact_permutation_test(tmp_path, monkeypatch):
     """comparisons.md: 3 seeds of 4, 5, 6 against PPO's 1, 2, 3 differ by +3, win all 9 pairs, and only 2 of the
     20 splits of the six (this one and its mirror) differ as much: p = 0.1, the least 3 against 3 can give; equal
     seeds give p = 1 and half of the pairs; 3, 5 against 1, 3: 3.5 of 4 pairs, and 4 of the 6 splits (the two 3s
@@ -280,6 +280,13 @@ def test_comparisons_against_ppo_are_an_exact_permutation_test(tmp_path):
     assert plot.permutation_p(np.arange(12.0), np.arange(12.0) + 100, most=500) == pytest.approx(1 / 501)
     md = plot.write_comparisons(rows, tmp_path)
     assert "| T-v0 | rpo | 3 (3) | +3.00 | 9/9 | 0.100 |" in md and (tmp_path / "comparisons.csv").exists()
+    # the batched script's methods: its RPO against its PPO, `ppo_batched`
+    batched = runs_of({"ppo_batched": [1, 2, 3], "rpo_batched": [4, 5, 6]})
+    monkeypatch.setattr(plot, "load_runs", lambda *args: (batched, {}))
+    monkeypatch.setattr(plot, "aggregates", lambda *args: "")
+    assert plot.main([str(tmp_path), "--out", str(tmp_path / "b")]) == 0
+    md = (tmp_path / "b" / "comparisons.md").read_text()
+    assert "| T-v0 | rpo_batched | 3 (3) | +3.00 | 9/9 | 0.100 |" in md and "against ppo_batched" in md
 
 
 def test_the_return_at_a_step_is_the_mean_over_its_last_tenth_of_the_seeds_that_reached_it(tmp_path):
