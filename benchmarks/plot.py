@@ -53,7 +53,7 @@ FINAL = (f"final return: the mean of the last {LAST_EPISODES} logged episodic re
 COLORS = {"ppo": "tab:blue", "rpo": "tab:red", "rad": "tab:green", "drac": "tab:purple", "rpo_anneal": "tab:orange",
           # the dists preset (figure 5): PPO's in blues, RPO's in reds and browns, the Gaussian as PPO and RPO
           "ppo_normal": "tab:blue", "rpo_normal": "tab:red", "ppo_laplace": "tab:cyan", "rpo_laplace": "tab:pink",
-          "ppo_gumbel": "navy", "rpo_gumbel": "tab:brown"}
+          "ppo_gumbel": "navy", "rpo_gumbel": "tab:brown", "ppo_batched": "tab:blue", "rpo_batched": "tab:red"}
 PALETTE = ["tab:pink", "tab:olive", "tab:cyan", "gold", "navy", "teal", "crimson", "indigo", "sienna", "lime"]
 # a sweep's coefficients, `<base>_ent<c>` (the entropy sweep's runs) and `<base>_alpha<a>` (the alpha preset's),
 # in one colormap each, ordered by value, the paper's values evenly spaced (others in between, on a log scale);
