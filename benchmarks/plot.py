@@ -21,7 +21,8 @@ as the scripts name them, `<env>__<method>__<seed>__<unix time>` (the method is 
   a log axis, mean ± sample std over seeds, PPO and RPO at their defaults as dashed lines;
 - `comparisons.md`, `comparisons.csv`, when PPO ran (`ppo`, or the batched script's `ppo_batched`): each other
   method against it on each task, the difference of mean final returns, the share of seed pairs the method wins
-  and an exact permutation test's p-value;
+  and an exact permutation test's p-value and, for each `ppo_<dist>` with its `rpo_<dist>` (figure 5's Laplace and Gumbel),
+  `comparisons-ppo_<dist>.md`/`.csv`: the perturbed distribution against its own base;
 - `aggregates.md`, `aggregates.csv`, `aggregates.png`, `improvement.png`: rliable's IQM and mean of
   normalized scores with 95% stratified-bootstrap intervals, and the probability that RPO improves on
   each other method (needs the `benchmarks` extra's rliable).
@@ -375,7 +376,7 @@ def comparison_rows(runs, baseline="ppo"):
     return rows
 
 
-def write_comparisons(rows, out, progress=None, baseline="ppo"):
+def write_comparisons(rows, out, progress=None, baseline="ppo", name="comparisons"):
     notes = {(r[0], r[1]): stopped_note(progress or {}, r[0], r[1]) for r in rows}
     lines = [f"_each method against {baseline} on each task, by final return (the table's): the difference of the means, "
              f"the share of (seed, {baseline} seed) pairs in which the method is the higher (ties a half), and the "
@@ -385,8 +386,8 @@ def write_comparisons(rows, out, progress=None, baseline="ppo"):
              f"| task | method | seeds (vs {baseline}) | difference | pairs above | p |", "|---|---|---|---|---|---|"]
     lines += [f"| {t} | {m} | {n} ({nb}{'; ' * bool(notes[t, m])}{notes[t, m]}) | {d:+.2f} | {above:g}/{pairs} | "
               f"{p:.3f} |" for t, m, n, nb, d, above, pairs, p in rows]
-    (out / "comparisons.md").write_text("\n".join(lines) + "\n")
-    with open(out / "comparisons.csv", "w", newline="") as f:
+    (out / f"{name}.md").write_text("\n".join(lines) + "\n")
+    with open(out / f"{name}.csv", "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(["task", "method", "seeds", f"{baseline}_seeds", "difference", "pairs_above", "pairs", "p",
                          "stopped_early"])
@@ -623,6 +624,12 @@ def main(argv=None):
     if comparisons := comparison_rows(runs, baseline):
         print()
         print(write_comparisons(comparisons, out, progress, baseline))
+    # figure 5: each perturbed distribution against its own base too (rpo_laplace against ppo_laplace)
+    for base in sorted({m for _, m in runs if m.startswith("ppo_") and any(k[1] == "rpo_" + m[4:] for k in runs)}):
+        pair = {k: v for k, v in runs.items() if k[1] in (base, "rpo_" + base[4:])}
+        if base != baseline and (comparisons := comparison_rows(pair, base)):
+            print()
+            print(write_comparisons(comparisons, out, progress, base, f"comparisons-{base}"))
     if args.at and (at_rows := at_steps_rows(runs, [int(x) for x in args.at])):
         print()
         print(write_at_steps(at_rows, out))

@@ -287,6 +287,14 @@ def test_comparisons_against_ppo_are_an_exact_permutation_test(tmp_path, monkeyp
     assert plot.main([str(tmp_path), "--out", str(tmp_path / "b")]) == 0
     md = (tmp_path / "b" / "comparisons.md").read_text()
     assert "| T-v0 | rpo_batched | 3 (3) | +3.00 | 9/9 | 0.100 |" in md and "against ppo_batched" in md
+    # figure 5's distributions: each perturbed one against its own base as well, not only against PPO's Gaussian
+    batched = runs_of({"ppo": [1, 2, 3], "rpo": [2, 3, 4], "ppo_laplace": [7, 8, 9], "rpo_laplace": [4, 5, 6],
+                       "ppo_gumbel": [0, 1, 2]})
+    assert plot.main([str(tmp_path), "--out", str(tmp_path / "d")]) == 0
+    md = (tmp_path / "d" / "comparisons-ppo_laplace.md").read_text()
+    assert "| T-v0 | rpo_laplace | 3 (3) | -3.00 | 0/9 | 0.100 |" in md and "ppo |" not in md and "rpo |" not in md
+    assert "| T-v0 | rpo_laplace | 3 (3) | +3.00 | 9/9 | 0.100 |" in (tmp_path / "d" / "comparisons.md").read_text()
+    assert not (tmp_path / "d" / "comparisons-ppo_gumbel.md").exists()  # no rpo_gumbel ran
 
 
 def test_the_return_at_a_step_is_the_mean_over_its_last_tenth_of_the_seeds_that_reached_it(tmp_path):
