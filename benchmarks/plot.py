@@ -19,10 +19,11 @@ as the scripts name them, `<env>__<method>__<seed>__<unix time>` (the method is 
 - `coefficients.png`, `coefficients.md`, `coefficients.csv`, when the runs hold a sweep of two or more
   coefficients (`rpo_alpha<a>`, `..._ent<c>`): final return and final entropy against the coefficient on
   a log axis, mean ± sample std over seeds, PPO and RPO at their defaults as dashed lines;
-- `comparisons.md`, `comparisons.csv`, when PPO ran (`ppo`, or the batched script's `ppo_batched`): each other
-  method against it on each task, the difference of mean final returns, the share of seed pairs the method wins
-  and an exact permutation test's p-value and, for each `ppo_<dist>` with its `rpo_<dist>` (figure 5's Laplace and Gumbel),
-  `comparisons-ppo_<dist>.md`/`.csv`: the perturbed distribution against its own base;
+- `comparisons.md`, `comparisons.csv`, when PPO ran (`ppo`; in a folder without it, the batched script's
+  `ppo_batched`): each other method against it on each task, the difference of mean final returns, the share of
+  seed pairs the method wins and an exact permutation test's p-value;
+- `comparisons-ppo_<dist>.md`, `.csv`, for each `ppo_<dist>` with its `rpo_<dist>` (figure 5's Laplace and
+  Gumbel): the perturbed distribution against its own base, the same way;
 - `aggregates.md`, `aggregates.csv`, `aggregates.png`, `improvement.png`: rliable's IQM and mean of
   normalized scores with 95% stratified-bootstrap intervals, and the probability that RPO improves on
   each other method (needs the `benchmarks` extra's rliable).
@@ -552,7 +553,8 @@ def aggregates(runs, methods, out, reps, progress=None):
     point, interval = rly.get_interval_estimates(matrices, iqm_and_mean, reps=reps, random_state=rng)
     rows = [(m, name, point[m][i], interval[m][0][i], interval[m][1][i])
             for m in methods for i, name in enumerate(["IQM", "mean"])]
-    pairs = {f"{RPO},{m}": (matrices[RPO], matrices[m]) for m in methods if m != RPO} if RPO in methods else {}
+    rpo = RPO if RPO in methods else "rpo_batched"  # the batched script's RPO, in a folder of its runs
+    pairs = {f"{rpo},{m}": (matrices[rpo], matrices[m]) for m in methods if m != rpo} if rpo in methods else {}
     if pairs:
         p_point, p_interval = rly.get_interval_estimates(pairs, metrics.probability_of_improvement, reps=reps,
                                                          random_state=rng)
@@ -566,7 +568,7 @@ def aggregates(runs, methods, out, reps, progress=None):
     lines = [f"_{how}; runs per method: {runs_per}; 95% stratified-bootstrap intervals ({reps} resamples)_", "",
              "| method | metric | estimate | 95% interval |", "|---|---|---|---|"]
     one = {m for m in methods if matrices[m].shape[0] == 1}  # one run a task: every resample is the same
-    alone = [m in one or k == "P(improvement)" and {RPO, m.split(" > ")[-1]} & one for m, k, *_ in rows]
+    alone = [m in one or k == "P(improvement)" and {rpo, m.split(" > ")[-1]} & one for m, k, *_ in rows]
     lines += [f"| {m} | {k} | {v:.3f} | {'1 seed, no interval' if a else f'[{lo:.3f}, {hi:.3f}]'} |"
               for (m, k, v, lo, hi), a in zip(rows, alone)]
     notes = sorted({n for t in tasks for m in methods if (n := stopped_note(progress or {}, t, m))})

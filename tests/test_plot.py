@@ -264,7 +264,9 @@ def test_comparisons_against_ppo_are_an_exact_permutation_test(tmp_path, monkeyp
     20 splits of the six (this one and its mirror) differ as much: p = 0.1, the least 3 against 3 can give; equal
     seeds give p = 1 and half of the pairs; 3, 5 against 1, 3: 3.5 of 4 pairs, and 4 of the 6 splits (the two 3s
     swapped too) differ by 2: p = 4/6. A one-sided p, a
-    p over splits that drop the observed one, or ties counted whole fails it."""
+    p over splits that drop the observed one, or ties counted whole fails it. Through main: a folder of the batched
+    script's runs compares rpo_batched with ppo_batched; figure 5's rpo_laplace is compared with ppo_laplace in a
+    file of its own (md and csv, named and headed by its base) beside comparisons.md's against ppo."""
     from benchmarks import plot
 
     def runs_of(finals):
@@ -280,21 +282,34 @@ def test_comparisons_against_ppo_are_an_exact_permutation_test(tmp_path, monkeyp
     assert plot.permutation_p(np.arange(12.0), np.arange(12.0) + 100, most=500) == pytest.approx(1 / 501)
     md = plot.write_comparisons(rows, tmp_path)
     assert "| T-v0 | rpo | 3 (3) | +3.00 | 9/9 | 0.100 |" in md and (tmp_path / "comparisons.csv").exists()
-    # the batched script's methods: its RPO against its PPO, `ppo_batched`
-    batched = runs_of({"ppo_batched": [1, 2, 3], "rpo_batched": [4, 5, 6]})
-    monkeypatch.setattr(plot, "load_runs", lambda *args: (batched, {}))
-    monkeypatch.setattr(plot, "aggregates", lambda *args: "")
-    assert plot.main([str(tmp_path), "--out", str(tmp_path / "b")]) == 0
+    batched = runs_of({"ppo_batched": [1, 2, 3], "rpo_batched": [4, 5, 6]})  # rliable's P(improvement) of it
+    md = plot.aggregates(batched, plot.method_order(batched), tmp_path, 200)
+    assert "| rpo_batched > ppo_batched | P(improvement) | 1.000 |" in md
+    # through main: the batched script's RPO against its PPO, `ppo_batched`, in PPO's and RPO's colours
+    def main_on(finals, out):
+        monkeypatch.setattr(plot, "load_runs", lambda *args: (runs_of(finals), {}))
+        monkeypatch.setattr(plot, "aggregates", lambda *args: "")
+        assert plot.main([str(tmp_path), "--out", str(tmp_path / out)]) == 0
+        return sorted(p.name for p in (tmp_path / out).glob("comparisons*"))
+
+    assert main_on({"ppo_batched": [1, 2, 3], "rpo_batched": [4, 5, 6]}, "b") == ["comparisons.csv", "comparisons.md"]
     md = (tmp_path / "b" / "comparisons.md").read_text()
     assert "| T-v0 | rpo_batched | 3 (3) | +3.00 | 9/9 | 0.100 |" in md and "against ppo_batched" in md
+    assert plot.colors_of(["ppo_batched", "rpo_batched"]) == {"ppo_batched": plot.COLORS["ppo"],
+                                                              "rpo_batched": plot.COLORS["rpo"]}
     # figure 5's distributions: each perturbed one against its own base as well, not only against PPO's Gaussian
-    batched = runs_of({"ppo": [1, 2, 3], "rpo": [2, 3, 4], "ppo_laplace": [7, 8, 9], "rpo_laplace": [4, 5, 6],
-                       "ppo_gumbel": [0, 1, 2]})
-    assert plot.main([str(tmp_path), "--out", str(tmp_path / "d")]) == 0
+    assert main_on({"ppo": [1, 2, 3], "rpo": [2, 3, 4], "ppo_laplace": [7, 8, 9], "rpo_laplace": [4, 5, 6],
+                    "ppo_gumbel": [0, 1, 2]}, "d") == ["comparisons-ppo_laplace.csv", "comparisons-ppo_laplace.md",
+                                                       "comparisons.csv", "comparisons.md"]  # no rpo_gumbel ran
     md = (tmp_path / "d" / "comparisons-ppo_laplace.md").read_text()
-    assert "| T-v0 | rpo_laplace | 3 (3) | -3.00 | 0/9 | 0.100 |" in md and "ppo |" not in md and "rpo |" not in md
-    assert "| T-v0 | rpo_laplace | 3 (3) | +3.00 | 9/9 | 0.100 |" in (tmp_path / "d" / "comparisons.md").read_text()
-    assert not (tmp_path / "d" / "comparisons-ppo_gumbel.md").exists()  # no rpo_gumbel ran
+    assert "against ppo_laplace" in md and "| seeds (vs ppo_laplace) |" in md
+    assert [line for line in md.splitlines() if line.startswith("| T-v0")] == [
+        "| T-v0 | rpo_laplace | 3 (3) | -3.00 | 0/9 | 0.100 |"]
+    with open(tmp_path / "d" / "comparisons-ppo_laplace.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [(r["method"], r["ppo_laplace_seeds"], r["difference"]) for r in rows] == [("rpo_laplace", "3", "-3.0000")]
+    with open(tmp_path / "d" / "comparisons.csv") as f:  # against PPO's Gaussian, every other method
+        assert [r["method"] for r in csv.DictReader(f)] == ["ppo_gumbel", "ppo_laplace", "rpo", "rpo_laplace"]
 
 
 def test_the_return_at_a_step_is_the_mean_over_its_last_tenth_of_the_seeds_that_reached_it(tmp_path):
