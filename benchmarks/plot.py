@@ -19,8 +19,8 @@ as the scripts name them, `<env>__<method>__<seed>__<unix time>` (the method is 
 - `coefficients.png`, `coefficients.md`, `coefficients.csv`, when the runs hold a sweep of two or more
   coefficients (`rpo_alpha<a>`, `..._ent<c>`): final return and final entropy against the coefficient on
   a log axis, mean ± sample std over seeds, PPO and RPO at their defaults as dashed lines;
-- `comparisons.md`, `comparisons.csv`, when PPO ran (`ppo`; in a folder without it, the batched script's
-  `ppo_batched`): each other method against it on each task, the difference of mean final returns, the share of
+- `comparisons.md`, `comparisons.csv`, when PPO ran (`ppo`; in a folder of the batched script's runs
+  alone, `ppo_batched`): each other method against it on each task, the difference of mean final returns, the share of
   seed pairs the method wins and an exact permutation test's p-value;
 - `comparisons-ppo_<dist>.md`, `.csv`, for each `ppo_<dist>` with its `rpo_<dist>` (figure 5's Laplace and
   Gumbel): the perturbed distribution against its own base, the same way;
@@ -63,6 +63,11 @@ PALETTE = ["tab:pink", "tab:olive", "tab:cyan", "gold", "navy", "teal", "crimson
 FAMILY = re.compile(r"^(?P<base>.+)_(?P<kind>ent|alpha)(?P<value>\d[\d.e+-]*)$")
 FAMILY_COLORMAPS = {"ent": ("viridis", ENT_COEFS), "alpha": ("plasma", ALPHAS)}
 RPO = "rpo"  # the method the probability of improvement is about
+
+
+def ppo_and_rpo(methods):
+    """The folder's PPO and RPO: the scripts' `ppo` and `rpo`, or, where neither ran, the batched script's."""
+    return ("ppo", RPO) if "ppo" in methods or RPO in methods else ("ppo_batched", "rpo_batched")
 
 
 def coefficient(method):
@@ -553,7 +558,7 @@ def aggregates(runs, methods, out, reps, progress=None):
     point, interval = rly.get_interval_estimates(matrices, iqm_and_mean, reps=reps, random_state=rng)
     rows = [(m, name, point[m][i], interval[m][0][i], interval[m][1][i])
             for m in methods for i, name in enumerate(["IQM", "mean"])]
-    rpo = RPO if RPO in methods else "rpo_batched"  # the batched script's RPO, in a folder of its runs
+    rpo = ppo_and_rpo(methods)[1]
     pairs = {f"{rpo},{m}": (matrices[rpo], matrices[m]) for m in methods if m != rpo} if rpo in methods else {}
     if pairs:
         p_point, p_interval = rly.get_interval_estimates(pairs, metrics.probability_of_improvement, reps=reps,
@@ -621,13 +626,12 @@ def main(argv=None):
         print()
         print(write_coefficients(rows, out, progress))
         plot_coefficients(runs, rows, out / "coefficients.png", progress)
-    # the batched script's PPO is `ppo_batched`: its RPO is compared with it as the other scripts' with `ppo`
-    baseline = "ppo" if any(m == "ppo" for _, m in runs) else "ppo_batched"
+    baseline = ppo_and_rpo(methods)[0]
     if comparisons := comparison_rows(runs, baseline):
         print()
         print(write_comparisons(comparisons, out, progress, baseline))
     # figure 5: each perturbed distribution against its own base too (rpo_laplace against ppo_laplace)
-    for base in sorted({m for _, m in runs if m.startswith("ppo_") and any(k[1] == "rpo_" + m[4:] for k in runs)}):
+    for base in sorted(m for m in methods if m.startswith("ppo_")):
         pair = {k: v for k, v in runs.items() if k[1] in (base, "rpo_" + base[4:])}
         if base != baseline and (comparisons := comparison_rows(pair, base)):
             print()
