@@ -20,8 +20,8 @@ as the scripts name them, `<env>__<method>__<seed>__<unix time>` (the method is 
   coefficients (`rpo_alpha<a>`, `..._ent<c>`): final return and final entropy against the coefficient on
   a log axis, mean ± sample std over seeds, PPO and RPO at their defaults as dashed lines;
 - `comparisons.md`, `comparisons.csv`, when PPO ran (`ppo`; in a folder of the batched script's runs
-  alone, `ppo_batched`): each other method against it on each task, the difference of mean final returns, the share of
-  seed pairs the method wins and an exact permutation test's p-value;
+  alone, `ppo_batched`): each other method against it on each task, the difference of mean final returns,
+  the share of seed pairs the method wins and an exact permutation test's p-value;
 - `comparisons-ppo_<dist>.md`, `.csv`, for each `ppo_<dist>` with its `rpo_<dist>` (figure 5's Laplace and
   Gumbel): the perturbed distribution against its own base, the same way;
 - `aggregates.md`, `aggregates.csv`, `aggregates.png`, `improvement.png`: rliable's IQM and mean of
