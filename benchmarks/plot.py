@@ -26,7 +26,7 @@ as the scripts name them, `<env>__<method>__<seed>__<unix time>` (the method is 
   Gumbel): the perturbed distribution against its own base, the same way;
 - `aggregates.md`, `aggregates.csv`, `aggregates.png`, `improvement.png`: rliable's IQM and mean of
   normalized scores with 95% stratified-bootstrap intervals, and the probability that RPO improves on
-  each other method (needs the `benchmarks` extra's rliable).
+  each other method, and each `rpo_<dist>` on its `ppo_<dist>` (needs the `benchmarks` extra's rliable).
 With `--reference FILE`, a CSV of published final returns (columns task, method, mean, std, seeds, steps,
 source), table.md gets a column for each method, source and step count of it, `method: source, steps`, right after
 the method's own (several rows of one task there: one cell, " / " between them).
@@ -68,6 +68,11 @@ RPO = "rpo"  # the method the probability of improvement is about
 def ppo_and_rpo(methods):
     """The folder's PPO and RPO: the scripts' `ppo` and `rpo`, or, where neither ran, the batched script's."""
     return ("ppo", RPO) if "ppo" in methods or RPO in methods else ("ppo_batched", "rpo_batched")
+
+
+def perturbed_pairs(methods):
+    """Figure 5's pairs: (base, perturbed) for each `ppo_<dist>` that ran beside its `rpo_<dist>`."""
+    return [(m, "rpo_" + m[4:]) for m in sorted(methods) if m.startswith("ppo_") and "rpo_" + m[4:] in methods]
 
 
 def coefficient(method):
@@ -560,6 +565,8 @@ def aggregates(runs, methods, out, reps, progress=None):
             for m in methods for i, name in enumerate(["IQM", "mean"])]
     rpo = ppo_and_rpo(methods)[1]
     pairs = {f"{rpo},{m}": (matrices[rpo], matrices[m]) for m in methods if m != rpo} if rpo in methods else {}
+    # figure 5: each perturbed distribution over its own base too (rpo_laplace over ppo_laplace)
+    pairs.update({f"{p},{b}": (matrices[p], matrices[b]) for b, p in perturbed_pairs(methods) if p != rpo})
     if pairs:
         p_point, p_interval = rly.get_interval_estimates(pairs, metrics.probability_of_improvement, reps=reps,
                                                          random_state=rng)
@@ -631,8 +638,8 @@ def main(argv=None):
         print()
         print(write_comparisons(comparisons, out, progress, baseline))
     # figure 5: each perturbed distribution against its own base too (rpo_laplace against ppo_laplace)
-    for base in sorted(m for m in methods if m.startswith("ppo_")):
-        pair = {k: v for k, v in runs.items() if k[1] in (base, "rpo_" + base[4:])}
+    for base, perturbed in perturbed_pairs(methods):
+        pair = {k: v for k, v in runs.items() if k[1] in (base, perturbed)}
         if base != baseline and (comparisons := comparison_rows(pair, base)):
             print()
             print(write_comparisons(comparisons, out, progress, base, f"comparisons-{base}"))

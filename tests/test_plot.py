@@ -310,6 +310,12 @@ def test_comparisons_against_ppo_are_an_exact_permutation_test(tmp_path, monkeyp
     assert [(r["method"], r["ppo_laplace_seeds"], r["difference"]) for r in rows] == [("rpo_laplace", "3", "-3.0000")]
     with open(tmp_path / "d" / "comparisons.csv") as f:  # against PPO's Gaussian, every other method
         assert [r["method"] for r in csv.DictReader(f)] == ["ppo_gumbel", "ppo_laplace", "rpo", "rpo_laplace"]
+    # and rliable's P(improvement) of each perturbed distribution over its base (every Laplace seed below its base)
+    monkeypatch.undo()  # main_on's stand-ins
+    dists = runs_of({"ppo": [1, 2, 3], "rpo": [2, 3, 4], "ppo_laplace": [7, 8, 9], "rpo_laplace": [4, 5, 6]})
+    md = plot.aggregates(dists, plot.method_order(dists), tmp_path, 200)
+    assert "| rpo_laplace > ppo_laplace | P(improvement) | 0.000 |" in md and "| rpo > ppo |" in md
+    assert md.count("P(improvement)") == 4  # rpo over its 3 others, rpo_laplace over ppo_laplace
 
 
 def test_the_return_at_a_step_is_the_mean_over_its_last_tenth_of_the_seeds_that_reached_it(tmp_path):
