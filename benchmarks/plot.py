@@ -213,13 +213,13 @@ def mean_std(values):
     return values.mean(), values.std(ddof=1) if len(values) > 1 else 0.0, len(values)
 
 
-def smoothed_curve(points, smooth, grid):
-    """A run's (step, value) points, as a running mean over `smooth` points, on the step grid."""
+def smoothed_curve(points, smooth):
+    """A run's (step, value) points as a running mean over `smooth` points: (steps, values)."""
     steps, values = np.array([p[0] for p in points], float), np.array([p[1] for p in points], float)
     if smooth > 1 and len(values) >= smooth:
         values = np.convolve(values, np.ones(smooth) / smooth, mode="valid")
         steps = steps[smooth - 1:]
-    return np.interp(grid, steps, values, left=np.nan, right=np.nan)
+    return steps, values
 
 
 def steps_label(x, _=None):
@@ -243,11 +243,18 @@ def plot_curves(runs, tag, ylabel, path, smooth, progress=None):
             curves = [s[tag] for s in seeds.values() if s.get(tag)]
             if not curves:
                 continue
-            grid = np.linspace(min(c[0][0] for c in curves), max(c[-1][0] for c in curves), 200)
-            values = np.array([smoothed_curve(c, smooth, grid) for c in curves])
+            smoothed = [smoothed_curve(c, smooth) for c in curves]
+            # only the steps every seed has reached: beyond them a "mean over n" would be fewer seeds' (at a
+            # sweep's end, the one seed whose last episode ended last)
+            start, end = max(steps[0] for steps, _ in smoothed), min(steps[-1] for steps, _ in smoothed)
+            if start > end:
+                print(f"[plot] {task} {method}: its seeds' {tag} curves share no step; not drawn")
+                continue
+            grid = np.linspace(start, end, 200)
+            values = np.array([np.interp(grid, steps, v) for steps, v in smoothed])
             with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)  # steps no seed (or only one) has reached: nan
-                mean, std = np.nanmean(values, 0), np.nanstd(values, 0, ddof=1)  # the sample std, as the table's
+                warnings.simplefilter("ignore", RuntimeWarning)  # one seed: no std
+                mean, std = values.mean(0), values.std(0, ddof=1)  # the sample std, as the table's
             note = stopped_note(progress or {}, task, method)
             label = f"{method} ({len(curves)}{'; ' * bool(note)}{note})"
             line, = ax.plot(grid, mean, color=colors[method], label=label, lw=1.5)

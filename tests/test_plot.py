@@ -127,6 +127,28 @@ def test_curves_band_is_the_sample_std_and_a_sweeps_coefficients_are_ordered(tmp
         assert pairs <= same, pairs
 
 
+
+def test_curves_are_drawn_only_where_every_seed_has_reached(tmp_path, monkeypatch):
+    """A method's curve is its seeds' mean only over the steps they all reached: seeds whose last episodes end at
+    different steps (as every sweep's do) would otherwise end the curve on the one seed that ended last, and start
+    it on the seed whose smoothing window filled first."""
+    import matplotlib.axes
+
+    from benchmarks import plot
+
+    drawn, plot_line = [], matplotlib.axes.Axes.plot
+    monkeypatch.setattr(matplotlib.axes.Axes, "plot",
+                        lambda ax, x, y, **kwargs: drawn.append((np.asarray(x), np.asarray(y))) or
+                        plot_line(ax, x, y, **kwargs))
+    finals = [1.0, 2.0, 6.0]  # constant per seed: the mean is 3 wherever all three count
+    ends = [1000, 1100, 1300]  # the seeds' last logged steps
+    runs = {("T-v0", "ppo"): {s: {"r": [(10 * s + k, v) for k in range(0, end - 10 * s + 1, 10)]}
+                              for s, (v, end) in enumerate(zip(finals, ends), 1)}}
+    plot.plot_curves(runs, "r", "return", tmp_path / "r.png", smooth=5)
+    (x, y), = drawn
+    assert np.allclose(y, 3.0), y  # before the fix: 1.0 first (seed 1 alone), 4.0 past 1,000, 6.0 past 1,100
+    assert x[0] == 30 + 40 and x[-1] == 1000  # seed 3's first smoothed step (its 5th point), seed 1's last
+
 def test_an_alpha_sweep_gets_its_figure_of_final_values_against_alpha(tmp_path):
     """The ablation's figure from tiny real runs, with no hand editing: coefficients.csv holds each alpha's final
     return and final entropy (checked against the event files), coefficients.png plots them on a log axis."""
