@@ -561,7 +561,10 @@ def aggregates(runs, methods, out, reps, progress=None):
     if not tasks:
         print("[plot] no aggregates: no task was run by every method", file=sys.stderr)
         return None
-    rng = np.random.RandomState(0)  # the same intervals on every run of plot.py
+    # the same intervals on every run of plot.py: rliable 1.2's bootstraps draw their resamples from numpy's global
+    # generator (np.random.choice), whatever random_state they are given
+    rng = np.random.RandomState(0)
+    np.random.seed(0)
     warnings.filterwarnings("ignore", "random_state is deprecated", FutureWarning)  # arch's, inside rliable
 
     def iqm_and_mean(scores):

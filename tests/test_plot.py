@@ -149,6 +149,24 @@ def test_curves_are_drawn_only_where_every_seed_has_reached(tmp_path, monkeypatc
     assert np.allclose(y, 3.0), y  # before the fix: 1.0 first (seed 1 alone), 4.0 past 1,000, 6.0 past 1,100
     assert x[0] == 30 + 40 and x[-1] == 1000  # seed 3's first smoothed step (its 5th point), seed 1's last
 
+
+def test_aggregates_intervals_are_the_same_on_every_run(tmp_path):
+    """The bootstrap intervals do not depend on what drew from numpy's global generator before (rliable 1.2
+    resamples from it, not from the random_state it is given)."""
+    from benchmarks import plot
+
+    runs = {("T-v0", m): {s: {"charts/episodic_return": [(1000, v)], "losses/entropy": [(1000, 1.0)]}
+                          for s, v in enumerate(values, 1)}
+            for m, values in {"ppo": [0.0, 3.0, 1.0, 7.0], "rpo": [2.0, 9.0, 4.0, 5.0]}.items()}
+    written = []
+    for state in (1, 2):
+        np.random.seed(state)
+        out = tmp_path / str(state)
+        out.mkdir()
+        plot.aggregates(runs, ["ppo", "rpo"], out, reps=200)
+        written.append((out / "aggregates.csv").read_text())
+    assert written[0] == written[1]
+
 def test_an_alpha_sweep_gets_its_figure_of_final_values_against_alpha(tmp_path):
     """The ablation's figure from tiny real runs, with no hand editing: coefficients.csv holds each alpha's final
     return and final entropy (checked against the event files), coefficients.png plots them on a log axis."""
