@@ -1,6 +1,6 @@
 """The action scale of trained runs: how wide each policy is, and how much of what it samples the env clips.
 
-    python benchmarks/actions.py runs --tasks Ant-v4 Reacher-v4 --episodes 3 [--out actions.md]
+    python benchmarks/actions.py runs --tasks Ant-v4 Reacher-v4 [--methods ppo rpo] --episodes 3 [--out actions.md]
 
 For every run folder under RUNS (named `<env>__<method>__<seed>__<time>`, with TensorBoard event files, as plot.py
 reads them) that holds a `checkpoint.pt`, loads the agent and its frozen observation normalization as the
@@ -134,6 +134,7 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("runs", help="the folder of runs (a sweep's --out)")
     parser.add_argument("--tasks", nargs="*", help="only these env ids (default: every task found)")
+    parser.add_argument("--methods", nargs="*", help="only these methods (default: every method found)")
     parser.add_argument("--episodes", type=int, default=3, help="sampled episodes a run")
     parser.add_argument("--out", help="also write the table to this markdown file")
     args = parser.parse_args(argv)
@@ -148,14 +149,15 @@ def main(argv=None):
         if len(parts) != 4 or not parts[2].isdigit() or not (run_dir / "checkpoint.pt").exists():
             continue
         task, method, seed = task_id(parts[0]), parts[1], int(parts[2])
-        if args.tasks and task not in args.tasks:
+        if args.tasks and task not in args.tasks or args.methods and method not in args.methods:
             continue
         checkpoint = script.load_file(run_dir / "checkpoint.pt")
         if checkpoint["global_step"] > reached.get((task, method, seed), -1):  # the run that got furthest
             found[task, method][seed], reached[task, method, seed] = run_dir, checkpoint["global_step"]
     if not found:
         sys.exit(f"error: no run folder with a checkpoint.pt under {args.runs}"
-                 + (f" for {', '.join(args.tasks)}" if args.tasks else ""))
+                 + (f" for {', '.join(args.tasks)}" if args.tasks else "")
+                 + (f" of {', '.join(args.methods)}" if args.methods else ""))
     lines = [f"_each run's last checkpoint, {args.episodes} episodes of its sampled (unperturbed) policy; mean ± "
              "sample std over seeds (n); scale: the action distribution's scale, its geometric mean over dimensions "
              "(its largest dimension's); clipped: the share of sampled components outside the action bounds; log-prob: "

@@ -95,6 +95,32 @@ def test_actions_measures_the_scale_and_the_clipped_share_of_a_known_policy(tmp_
     assert np.isnan(got["ctrl"]) and got["return"] < 0  # Pendulum's rewards are <= 0
 
 
+
+def test_actions_keeps_only_the_tasks_and_methods_asked(tmp_path):
+    """--methods keeps only its runs in the table (a shared --out holds other figures' runs too), as --tasks does."""
+    import numpy as np
+    import torch
+
+    sys.path.insert(0, str(ROOT))
+    import rpo_continuous as script
+    from benchmarks import actions
+
+    for name in ("Pendulum-v1__ppo__1__1", "Pendulum-v1__rpo__1__1", "Pendulum-v1__ppo_laplace__1__1"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "events.out.tfevents.1.host").touch()  # how run folders are found
+        agent = script.Agent(3, 1, "normal", 0.5)
+        stats_ = (np.zeros(3), np.ones(3), 1.0)
+        torch.save({"args": {"env_id": "Pendulum-v1", "gamma": 0.99, "dist": "normal"}, "agent": agent.state_dict(),
+                    "rpo_alpha": 0.5, "global_step": 0,
+                    "normalization": [(stats_, (np.zeros(1), np.ones(1), 1.0, np.zeros(1)))]},
+                   tmp_path / name / "checkpoint.pt")
+    out = tmp_path / "actions.md"
+    actions.main([str(tmp_path), "--methods", "ppo", "rpo", "--episodes", "1", "--out", str(out)])
+    rows = [line.split(" | ")[1] for line in out.read_text().splitlines() if line.startswith("| Pendulum-v1")]
+    assert rows == ["ppo", "rpo"]
+    with pytest.raises(SystemExit, match="of rpo_gumbel"):
+        actions.main([str(tmp_path), "--methods", "rpo_gumbel"])
+
 def test_actions_reads_a_batched_run_too(tmp_path):
     """A run of the batched script: its Agent (256 units) on new Cartpole worlds, one episode each. A location of 0
     and a scale of 3 sample outside the task's clamp [-1, 1] with probability 2 (1 - Phi(1/3)) = 0.739."""
