@@ -633,6 +633,7 @@ def main(argv=None):
                  + (" of the --env-ids and --methods given" if args.env_ids or args.methods else ""))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    before = {p.name: p.stat().st_mtime_ns for p in out.iterdir()}  # to say what this run wrote, not what was there
     methods = method_order(runs)
     plot_curves(runs, "charts/episodic_return", "episodic return", out / "returns.png", args.smooth, progress)
     plot_curves(runs, "losses/entropy", "policy entropy", out / "entropy.png", args.smooth, progress)
@@ -660,7 +661,8 @@ def main(argv=None):
     if summary:
         print()
         print(summary)
-    print(f"\n[plot] wrote {', '.join(sorted(p.name for p in out.iterdir()))} to {out}")
+    written = sorted(p.name for p in out.iterdir() if before.get(p.name) != p.stat().st_mtime_ns)
+    print(f"\n[plot] wrote {', '.join(written)} to {out}")
     return 0
 
 

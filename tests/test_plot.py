@@ -22,10 +22,14 @@ def test_plot_figures_table_and_aggregates(tmp_path):
                       cwd=tmp_path)
     assert sweep.returncode == 0, sweep.stdout + sweep.stderr
     figures = tmp_path / "figures"
+    figures.mkdir()
+    (figures / "README.md").write_text("a results folder's own text")  # there before: not written by plot.py
     result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "plot.py"), str(runs), "--out", str(figures),
                              "--smooth", "2", "--reps", "500", "--at", "2048"],
                             capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr
+    wrote = result.stdout.splitlines()[-1]
+    assert wrote.startswith("[plot] wrote ") and "returns.png" in wrote and "README.md" not in wrote, wrote
     assert (figures / "at_steps.md").read_text().count("| 2.0k |") == 4  # each task and method at 2,048 steps
     for png in ("returns.png", "entropy.png", "aggregates.png", "improvement.png"):
         assert (figures / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and (figures / png).stat().st_size > 5000
