@@ -248,7 +248,8 @@ def plot_curves(runs, tag, ylabel, path, smooth, progress=None):
             # sweep's end, the one seed whose last episode ended last)
             start, end = max(steps[0] for steps, _ in smoothed), min(steps[-1] for steps, _ in smoothed)
             if start > end:
-                print(f"[plot] {task} {method}: its seeds' {tag} curves share no step; not drawn")
+                print(f"[plot] {task} {method}: its seeds' {tag} curves share no step (a seed just started?); "
+                      "not drawn", file=sys.stderr)
                 continue
             grid = np.linspace(start, end, 200)
             values = np.array([np.interp(grid, steps, v) for steps, v in smoothed])

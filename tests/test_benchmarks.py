@@ -96,7 +96,7 @@ def test_actions_measures_the_scale_and_the_clipped_share_of_a_known_policy(tmp_
 
 
 
-def test_actions_keeps_only_the_tasks_and_methods_asked(tmp_path):
+def test_actions_keeps_only_the_methods_asked(tmp_path):
     """--methods keeps only its runs in the table (a shared --out holds other figures' runs too), as --tasks does."""
     import numpy as np
     import torch
