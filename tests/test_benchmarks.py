@@ -38,6 +38,33 @@ def test_a_baseline_checkout_runs_beside_the_current_scripts(tmp_path):
         assert ratio == pytest.approx(sps / raw, rel=0.01, abs=0.001)
 
 
+def checkpoint_of(tmp_path, env_id, obs_dim, scales, folder):
+    """A run folder holding a checkpoint of rpo_continuous.py's Agent with these action scales and a frozen
+    normalization of mean 1000 (every observation at the clip, -10), and an event file (how run folders are found);
+    and the location the actor gives there."""
+    import numpy as np
+    import torch
+
+    sys.path.insert(0, str(ROOT))
+    import rpo_continuous as script
+
+    torch.manual_seed(0)
+    agent = script.Agent(obs_dim, len(scales), "normal", 0.5)
+    with torch.no_grad():
+        agent.actor_logstd.copy_(torch.tensor(scales).log()[None])
+        agent.actor_mean[-1].weight.mul_(100.0)  # the observation's part of the location about 0.1
+        agent.actor_mean[-1].bias.copy_(torch.tensor([-0.6, 0.9][:len(scales)]))  # of both signs, of order 1
+        loc = agent.actor_mean(torch.full((1, obs_dim), -10.0))[0].numpy()
+    run = tmp_path / folder
+    run.mkdir()
+    (run / "events.out.tfevents.1.host").touch()
+    stats_ = (np.full(obs_dim, 1000.0), np.ones(obs_dim), 1.0)
+    torch.save({"args": {"env_id": env_id, "gamma": 0.99, "dist": "normal"}, "agent": agent.state_dict(),
+                "rpo_alpha": 0.5, "global_step": 0,
+                "normalization": [(stats_, (np.zeros(1), np.ones(1), 1.0, np.zeros(1)))]}, run / "checkpoint.pt")
+    return run, loc
+
+
 def test_actions_measures_the_scale_and_the_clipped_share_of_a_known_policy(tmp_path):
     """benchmarks/actions.py against closed forms, on Reacher-v4 (2 actions in +-1, a control reward -|clip(a)|^2):
     the stored normalization's mean of 1000 sends every observation to the clip at -10 (frozen; it would move if the
@@ -48,30 +75,12 @@ def test_actions_measures_the_scale_and_the_clipped_share_of_a_known_policy(tmp_
     Pendulum-v1 reports no control reward: nan. A wrong bound (ClipAction's widened space), a location without its
     abs, the largest scale for the geometric mean, the control term's key missing, or the shift left out fails it."""
     import numpy as np
-    import torch
 
     sys.path.insert(0, str(ROOT))
-    import rpo_continuous as script
     from benchmarks import actions
 
-    def checkpoint_of(env_id, obs_dim, scales, folder):
-        torch.manual_seed(0)
-        agent = script.Agent(obs_dim, len(scales), "normal", 0.5)
-        with torch.no_grad():
-            agent.actor_logstd.copy_(torch.tensor(scales).log()[None])
-            agent.actor_mean[-1].weight.mul_(100.0)  # the observation's part of the location about 0.1
-            agent.actor_mean[-1].bias.copy_(torch.tensor([-0.6, 0.9][:len(scales)]))  # of both signs, of order 1
-            loc = agent.actor_mean(torch.full((1, obs_dim), -10.0))[0].numpy()
-        run = tmp_path / folder
-        run.mkdir()
-        stats_ = (np.full(obs_dim, 1000.0), np.ones(obs_dim), 1.0)
-        torch.save({"args": {"env_id": env_id, "gamma": 0.99, "dist": "normal"}, "agent": agent.state_dict(),
-                    "rpo_alpha": 0.5, "global_step": 0,
-                    "normalization": [(stats_, (np.zeros(1), np.ones(1), 1.0, np.zeros(1)))]}, run / "checkpoint.pt")
-        return run, loc
-
     scales = [0.5, 2.0]
-    run, loc = checkpoint_of("Reacher-v4", 11, scales, "Reacher-v4__rpo__1__1")
+    run, loc = checkpoint_of(tmp_path, "Reacher-v4", 11, scales, "Reacher-v4__rpo__1__1")
     got = actions.measure(run, episodes=8)  # 400 steps
     assert got["scale"] == pytest.approx(1.0) and got["scale_max"] == pytest.approx(2.0)
     assert got["loc"] == pytest.approx(np.abs(loc).mean(), rel=1e-4) and np.abs(loc).mean() > 1.5 * abs(loc.mean())
@@ -90,36 +99,24 @@ def test_actions_measures_the_scale_and_the_clipped_share_of_a_known_policy(tmp_
     assert got["logp_perturbed"] == pytest.approx(shifted, abs=0.3)
     # the same actions: the difference, 0.5 sum(0.25 / 3 / s^2) = 0.177, is far less noisy (sd 0.03 over 400 steps)
     assert got["logp"] - got["logp_perturbed"] == pytest.approx(0.5 * (0.25 / 3 / variance).sum(), abs=0.12)
-    run, _ = checkpoint_of("Pendulum-v1", 3, [1.0], "Pendulum-v1__rpo__1__1")
+    run, _ = checkpoint_of(tmp_path, "Pendulum-v1", 3, [1.0], "Pendulum-v1__rpo__1__1")
     got = actions.measure(run, episodes=1)
     assert np.isnan(got["ctrl"]) and got["return"] < 0  # Pendulum's rewards are <= 0
 
 
-
 def test_actions_keeps_only_the_methods_asked(tmp_path):
     """--methods keeps only its runs in the table (a shared --out holds other figures' runs too), as --tasks does."""
-    import numpy as np
-    import torch
-
-    sys.path.insert(0, str(ROOT))
-    import rpo_continuous as script
     from benchmarks import actions
 
     for name in ("Pendulum-v1__ppo__1__1", "Pendulum-v1__rpo__1__1", "Pendulum-v1__ppo_laplace__1__1"):
-        (tmp_path / name).mkdir()
-        (tmp_path / name / "events.out.tfevents.1.host").touch()  # how run folders are found
-        agent = script.Agent(3, 1, "normal", 0.5)
-        stats_ = (np.zeros(3), np.ones(3), 1.0)
-        torch.save({"args": {"env_id": "Pendulum-v1", "gamma": 0.99, "dist": "normal"}, "agent": agent.state_dict(),
-                    "rpo_alpha": 0.5, "global_step": 0,
-                    "normalization": [(stats_, (np.zeros(1), np.ones(1), 1.0, np.zeros(1)))]},
-                   tmp_path / name / "checkpoint.pt")
+        checkpoint_of(tmp_path, "Pendulum-v1", 3, [1.0], name)
     out = tmp_path / "actions.md"
     actions.main([str(tmp_path), "--methods", "ppo", "rpo", "--episodes", "1", "--out", str(out)])
     rows = [line.split(" | ")[1] for line in out.read_text().splitlines() if line.startswith("| Pendulum-v1")]
     assert rows == ["ppo", "rpo"]
     with pytest.raises(SystemExit, match="of rpo_gumbel"):
         actions.main([str(tmp_path), "--methods", "rpo_gumbel"])
+
 
 def test_actions_reads_a_batched_run_too(tmp_path):
     """A run of the batched script: its Agent (256 units) on new Cartpole worlds, one episode each. A location of 0

@@ -131,7 +131,6 @@ def test_curves_band_is_the_sample_std_and_a_sweeps_coefficients_are_ordered(tmp
         assert pairs <= same, pairs
 
 
-
 def test_curves_are_drawn_only_where_every_seed_has_reached(tmp_path, monkeypatch):
     """A method's curve is its seeds' mean only over the steps they all reached: seeds whose last episodes end at
     different steps (as every sweep's do) would otherwise end the curve on the one seed that ended last, and start
@@ -170,6 +169,7 @@ def test_aggregates_intervals_are_the_same_on_every_run(tmp_path):
         plot.aggregates(runs, ["ppo", "rpo"], out, reps=200)
         written.append((out / "aggregates.csv").read_text())
     assert written[0] == written[1]
+
 
 def test_an_alpha_sweep_gets_its_figure_of_final_values_against_alpha(tmp_path):
     """The ablation's figure from tiny real runs, with no hand editing: coefficients.csv holds each alpha's final
