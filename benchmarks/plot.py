@@ -611,6 +611,15 @@ def aggregates(runs, methods, out, reps, progress=None):
     return "\n".join(lines)
 
 
+def is_plot_output(name):
+    """Whether a file name is one plot.py writes (with some options), so one it did not write is an earlier run's."""
+    if name.startswith("comparisons") and name.endswith((".md", ".csv")):
+        return True
+    return name in {"returns.png", "entropy.png", "improvement.png", "runs.csv", "table.md", "table.csv",
+                    "at_steps.md", "at_steps.csv", "aggregates.md", "aggregates.csv", "aggregates.png",
+                    "coefficients.md", "coefficients.csv", "coefficients.png"}
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("runs", help="the folder of runs (a sweep's --out)")
@@ -664,7 +673,13 @@ def main(argv=None):
         print(summary)
     written = sorted(p.name for p in out.iterdir() if before.get(p.name) != p.stat().st_mtime_ns)
     print(f"\n[plot] wrote {', '.join(written)} to {out}")
+    # a file of an earlier run with other options (at_steps.md without --at now) would pass for this run's
+    stale = sorted(p.name for p in out.iterdir() if p.name not in written and is_plot_output(p.name))
+    if stale:
+        print(f"[plot] {out} also holds {', '.join(stale)} from an earlier run, not remade by this one: "
+              "delete them if they no longer apply", file=sys.stderr)
     return 0
+
 
 
 if __name__ == "__main__":

@@ -15,6 +15,8 @@ pytest.importorskip("rliable")
 
 
 def test_plot_figures_table_and_aggregates(tmp_path):
+    from benchmarks import plot
+
     runs = tmp_path / "runs"
     sweep = run_sweep("--methods", "ppo", "rpo", "--env-ids", "Pendulum-v1", "dm_control/pendulum-swingup-v0",
                       "--seeds", "2", "--total-timesteps", "2048", "--out", str(runs),
@@ -24,12 +26,15 @@ def test_plot_figures_table_and_aggregates(tmp_path):
     figures = tmp_path / "figures"
     figures.mkdir()
     (figures / "README.md").write_text("a results folder's own text")  # there before: not written by plot.py
+    (figures / "coefficients.md").write_text("an earlier run's")  # one plot.py writes, but not for these methods
     result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "plot.py"), str(runs), "--out", str(figures),
                              "--smooth", "2", "--reps", "500", "--at", "2048"],
                             capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr
     wrote = result.stdout.splitlines()[-1]
     assert wrote.startswith("[plot] wrote ") and "returns.png" in wrote and "README.md" not in wrote, wrote
+    assert "coefficients.md" not in wrote and "holds coefficients.md from an earlier run" in result.stderr
+    assert all(plot.is_plot_output(name) for name in wrote.split(" to ")[0][len("[plot] wrote "):].split(", "))
     assert (figures / "at_steps.md").read_text().count("| 2.0k |") == 4  # each task and method at 2,048 steps
     for png in ("returns.png", "entropy.png", "aggregates.png", "improvement.png"):
         assert (figures / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and (figures / png).stat().st_size > 5000
