@@ -121,6 +121,13 @@ def all_dmc_tasks():
     return dmc(*[f"{domain}-{task}" for domain, task in suite.ALL_TASKS])
 
 
+def cleanrl_dmc_tasks():
+    """The 48 tasks of CleanRL's RPO benchmark on DeepMind Control: the suite's 51 but humanoid_CMU walk and the two
+    LQR tasks, in the suite's order."""
+    left_out = dmc("humanoid_CMU-walk", "lqr-lqr_2_1", "lqr-lqr_6_2")
+    return [task for task in all_dmc_tasks() if task not in left_out]
+
+
 def pybullet_tasks():
     """Every task pybullet_envs_gymnasium registers, and the paper's Minitaur (figure 9)."""
     import gymnasium as gym
@@ -143,7 +150,9 @@ GYM = ["Pendulum-v1", "BipedalWalker-v3"]
 # The figures' extracted text names few tasks: where it names none, the tasks are the suite it shows.
 PRESETS = {
     "table3": ("Table 3: DeepMind Control, PPO vs RAD, DrAC and RPO", ["ppo", "rad", "drac", "rpo"], TABLE3_TASKS),
-    "dmc": ("figures 1, 6: every DeepMind Control task, PPO vs RPO", ["ppo", "rpo"], all_dmc_tasks),
+    "dmc": ("figures 1, 6: every DeepMind Control task (51), PPO vs RPO", ["ppo", "rpo"], all_dmc_tasks),
+    "dmc48": ("figures 1, 6: the 48 DeepMind Control tasks of CleanRL's RPO benchmark (the suite's 51 but "
+              "humanoid_CMU walk and the two LQR tasks), PPO vs RPO", ["ppo", "rpo"], cleanrl_dmc_tasks),
     "gym": ("figure 7: Gym Pendulum and BipedalWalker, PPO vs RPO", ["ppo", "rpo"], GYM),
     # RPO at 0.5 is `rpo`, as in `anneal`: on one --out the two presets share their PPO and RPO runs
     "mujoco": ("figures 10, 11: Gym MuJoCo v4, PPO vs RPO at alpha 0.5 and 0.01",

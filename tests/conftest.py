@@ -1,10 +1,12 @@
 """Helpers shared by the tests: load a script as a module, run it as a user does, read its run back."""
 
+import copy
 import importlib.util
 import os
 import signal
 import subprocess
 import sys
+import warnings
 
 import pytest
 
@@ -49,6 +51,72 @@ def pytest_collection_modifyitems(config, items):
             fill = max(chunk - len(head), 0)
             ordered, rest = ordered + rest[:fill], rest[fill:]
     items[:] = ordered + rest
+
+
+# The settings of torch's compiler the scripts make on purpose when they compile (each script's compile_step): a
+# test may leave these changed. Any other entry of dynamo's or inductor's configuration that a test leaves changed,
+# or deleted, fails that test, naming the entries; they are then put back, so that the tests after it run on
+# torch's own configuration. (pytest 9.2's monkeypatch.setattr on a config module deletes the entry when it undoes:
+# every later read in that process raised AttributeError. Tests change torch's configuration with torch's own
+# `config.patch(...)`, which restores it.)
+COMPILE_SETTINGS = {"torch._dynamo.config": {"specialize_float", "trace_autograd_ops"},
+                    "torch._inductor.config": {"fallback_random"}}
+MISSING = "<missing: reading it raises AttributeError>"
+
+
+def torch_configs():
+    """{module name: {entry: value}} of dynamo's and inductor's configuration, each entry read as code reads it."""
+    import torch._dynamo.config
+    import torch._inductor.config
+
+    snapshot = {}
+    for config in (torch._dynamo.config, torch._inductor.config):
+        entries = {}
+        with warnings.catch_warnings():  # a deprecated entry warns when read
+            warnings.simplefilter("ignore")
+            for name in config._config:
+                try:
+                    value = getattr(config, name)
+                except AttributeError:
+                    entries[name] = MISSING
+                    continue
+                try:
+                    entries[name] = copy.deepcopy(value)  # a list changed in place is a change
+                except Exception:
+                    entries[name] = value
+        snapshot[config.__name__] = entries
+    return snapshot
+
+
+def differs(a, b):
+    try:
+        return bool(a != b)
+    except Exception:  # values that do not compare (arrays, say) compare as text
+        return repr(a) != repr(b)
+
+
+def config_changes(before, after):
+    """[(module, entry, before, after)] of the entries that changed, but COMPILE_SETTINGS'."""
+    return [(module, name, entries[name], after[module].get(name, MISSING)) for module, entries in before.items()
+            for name in entries if name not in COMPILE_SETTINGS.get(module, ())
+            and differs(entries[name], after[module].get(name, MISSING))]
+
+
+@pytest.fixture(autouse=True)
+def torch_config_unchanged():
+    """Fails the test that leaves torch's dynamo or inductor configuration changed or broken (set up before a test's
+    other fixtures, so torn down after them: a monkeypatch's undo is seen), and puts the configuration back."""
+    import importlib
+
+    before = torch_configs()
+    yield
+    changed = config_changes(before, torch_configs())
+    for module, name, value, _ in changed:
+        config = importlib.import_module(module)
+        config._config[name].hide = False  # deleted: torch hides the entry (an alias's setattr would not show it)
+        setattr(config, name, value)
+    assert not changed, "this test left torch's configuration changed (use torch's config.patch, which restores): " \
+        + "; ".join(f"{module}.{name}: {was!r} -> {now!r}" for module, name, was, now in changed)
 
 
 # a small but complete configuration: a few iterations of every part of the loop, eager, as compiling would take

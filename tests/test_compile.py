@@ -1,11 +1,15 @@
 """The default path: the minibatch step compiled by torch.compile, with an eager fallback that says why, a cache
 that spares the next job the compilation, and the eager step's numbers up to float rounding."""
 
+import contextlib
+import os
 import shutil
+import subprocess
+import sys
 
 import pytest
 
-from conftest import ONE_RUN, SMALL, load_script, metrics, read_scalars, run_dirs, run_script, train_in_process
+from conftest import ONE_RUN, ROOT, SMALL, load_script, metrics, read_scalars, run_dirs, run_script, train_in_process
 
 DEFAULT = [flag for flag in SMALL if flag != "--no-compile"]  # SMALL on the default, compiled path
 FLAGS = ["--env-id", "Pendulum-v1", "--total-timesteps", "384", *DEFAULT]  # three iterations
@@ -122,6 +126,7 @@ def test_a_recompile_that_fails_falls_back_to_eager_and_the_run_goes_on(tmp_path
     module = load_script("rpo_anneal.py")
     monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path / "cache"))  # empty: every graph is compiled here
     real_compile, calls = torch.compile, []
+    broken = contextlib.ExitStack()  # torch's own patch of its config, undone after the run
 
     def compile_then_break(fn, **kwargs):
         compiled = real_compile(fn, **kwargs)
@@ -129,7 +134,7 @@ def test_a_recompile_that_fails_falls_back_to_eager_and_the_run_goes_on(tmp_path
         def call(*inputs):
             result = compiled(*inputs)
             if not calls:  # the first graph is built: from now on the C++ compiler fails
-                monkeypatch.setattr(torch._inductor.config.cpp, "cxx", (shutil.which("false"),))
+                broken.enter_context(torch._inductor.config.patch({"cpp.cxx": (shutil.which("false"),)}))
             calls.append(1)
             return result
 
@@ -137,7 +142,8 @@ def test_a_recompile_that_fails_falls_back_to_eager_and_the_run_goes_on(tmp_path
 
     monkeypatch.setattr(torch, "compile", compile_then_break)
     fields = dict(total_timesteps=384, num_steps=128, num_minibatches=4, update_epochs=2)
-    run_dir = train_in_process(module, tmp_path / "fallback", **fields, compile=True)
+    with broken:
+        run_dir = train_in_process(module, tmp_path / "fallback", **fields, compile=True)
     lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("update step:")]
     assert len(lines) == 2 and lines[0].startswith("update step: compiled in "), lines
     assert lines[1].startswith("update step: eager, as compiling failed (InductorError: "), lines
@@ -177,8 +183,8 @@ def test_the_recompile_limit_falls_back_to_eager_and_the_run_goes_on(tmp_path, m
     import torch
 
     module = load_script("rpo_anneal.py")
-    monkeypatch.setattr(torch._dynamo.config, "recompile_limit", 1)  # the first graph only: its recompile fails
-    run_dir = train_in_process(module, tmp_path / "fallback", **FIELDS, compile=True)
+    with torch._dynamo.config.patch(recompile_limit=1):  # the first graph only: its recompile fails
+        run_dir = train_in_process(module, tmp_path / "fallback", **FIELDS, compile=True)
     lines = fallback_lines(capsys)
     assert len(lines) == 2 and lines[0].startswith("update step: compiled in "), lines
     assert lines[1].startswith("update step: eager, as compiling failed (FailOnRecompileLimitHit: "), lines
@@ -277,3 +283,63 @@ def test_running_out_of_memory_is_not_a_compile_failure(monkeypatch, capsys):
     with pytest.raises(torch.OutOfMemoryError):
         step(1)
     assert eager_calls == [] and "eager" not in capsys.readouterr().out
+
+
+CONFIG_TESTS = '''
+import torch._dynamo.config, torch._inductor.config
+
+def test_sets_an_entry():
+    torch._dynamo.config.recompile_limit = 1
+
+def test_deletes_an_entry():
+    del torch._inductor.config.cpp.cxx
+
+def test_monkeypatches_an_entry(monkeypatch):
+    monkeypatch.setattr(torch._dynamo.config, "cache_size_limit", 3)
+
+def test_after_them_the_configuration_is_torchs_own():
+    assert (torch._dynamo.config.recompile_limit, torch._inductor.config.cpp.cxx) == ({limit!r}, {cxx!r})
+    assert torch._dynamo.config.cache_size_limit == {cache!r}
+
+def test_the_scripts_compile_settings_are_allowed():
+    torch._dynamo.config.specialize_float = False
+    torch._inductor.config.fallback_random = True
+
+def test_torchs_own_patch_restores():
+    with torch._dynamo.config.patch(recompile_limit=1), torch._inductor.config.patch({{"cpp.cxx": ("false",)}}):
+        pass
+'''
+
+
+def test_the_config_check_fails_a_test_that_leaves_torchs_configuration_changed_or_deleted(tmp_path):
+    """conftest's check, on a suite of its own (conftest loaded as a plugin): a test that sets an entry, deletes one,
+    or monkeypatches one (pytest 9.2 deletes it at the undo; older pytests restore it) errs at its teardown, naming
+    the entry, and the next test reads torch's own values; the scripts' compile settings and torch's own patch
+    pass."""
+    import torch._dynamo.config
+    import torch._inductor.config
+
+    (tmp_path / "test_inner.py").write_text(CONFIG_TESTS.format(
+        limit=torch._dynamo.config.recompile_limit, cxx=torch._inductor.config.cpp.cxx,
+        cache=torch._dynamo.config.cache_size_limit))
+    result = subprocess.run([sys.executable, "-m", "pytest", "-q", "-rA", "-p", "conftest", "-p", "no:cacheprovider",
+                             "-p", "no:xdist", "test_inner.py"], cwd=tmp_path, capture_output=True, text=True,
+                            env={**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "tests"), str(ROOT)]),
+                                 "COLUMNS": "1000"},  # the summary's lines whole
+                            timeout=300)
+    lines = result.stdout.splitlines()
+
+    def outcome(test):
+        return [line.split(" ", 1)[0] for line in lines if line.endswith(f"::{test}") or f"::{test} - " in line]
+
+    errors = "\n".join(line for line in lines if line.startswith("ERROR"))
+    assert outcome("test_sets_an_entry") == ["PASSED", "ERROR"], result.stdout[-3000:]
+    assert "torch._dynamo.config.recompile_limit: 8 -> 1" in errors, errors
+    assert outcome("test_deletes_an_entry") == ["PASSED", "ERROR"], result.stdout[-3000:]
+    assert "torch._inductor.config.cpp.cxx: (None, 'g++') -> '<missing" in errors, errors
+    if "cache_size_limit" in errors:  # pytest 9.2 and newer
+        assert "torch._dynamo.config.cache_size_limit: 8 -> '<missing" in errors, errors
+    for test in ("test_after_them_the_configuration_is_torchs_own", "test_the_scripts_compile_settings_are_allowed",
+                 "test_torchs_own_patch_restores", "test_monkeypatches_an_entry"):
+        assert outcome(test)[0] == "PASSED", (test, result.stdout[-3000:])
+    assert len(errors.splitlines()) == 2 + ("cache_size_limit" in errors), errors

@@ -65,6 +65,11 @@ def test_presets():
     assert sorted(flag(c, "--ent-coefs") for c in entropy if "--ent-coefs" in c) == sorted(
         ["0", "0.01", "0.05", "0.5", "1", "10"])
     assert len(dry_run("--preset", "dmc", "--seeds", "1")) == 2 * 51
+    dmc48 = dry_run("--preset", "dmc48", "--seeds", "2")  # CleanRL's 48: seed 1 of every task and method first
+    tasks = [flag(c, "--env-id") for c in dmc48]
+    cleanrl = {row["task"] for row in csv.DictReader(open(ROOT / "benchmarks/results/dmc-48/cleanrl-8m.csv"))}
+    assert len(set(tasks)) == 48 and set(tasks) == cleanrl  # the tasks of CleanRL's published table
+    assert [flag(c, "--seed") for c in dmc48] == ["1"] * 96 + ["2"] * 96
     mujoco, anneal = ({(flag(c, "--env-id"), flag(c, "--exp-name")) for c in dry_run("--preset", p, "--seeds", "1")}
                       for p in ("mujoco", "anneal"))
     assert {m for _, m in mujoco & anneal} == {"ppo", "rpo"}  # figures 10, 11 and 4 on one --out: no run twice
@@ -365,7 +370,7 @@ def test_every_task_of_every_preset_builds():
     from conftest import load_script
 
     script = load_script("ppo_continuous.py")
-    tasks = {t for name, (_, _, ts) in sweep.PRESETS.items() if name not in ("dmc", "isaacgym")
+    tasks = {t for name, (_, _, ts) in sweep.PRESETS.items() if name not in ("dmc", "dmc48", "isaacgym")
              for t in (ts() if callable(ts) else ts)}
     assert "Pusher-v5" in tasks and "Pusher-v4" not in tasks
     for task in sorted(tasks):
