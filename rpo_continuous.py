@@ -24,6 +24,7 @@ import os
 import random
 import shutil
 import signal
+import socket
 import sys
 import threading
 import time
@@ -37,7 +38,23 @@ import numpy as np
 import torch
 import torch.nn as nn
 import tyro
-from torch.distributions import Gumbel, Laplace, Normal
+from torch.distributions import Laplace, Normal
+
+
+class Gumbel(torch.distributions.Gumbel):
+    """torch's Gumbel, but every draw a point the family can give at its precision: torch's sampler clamps
+    torch.rand's exact 0 (chance 2^-24 in float32) to the smallest normal float, 4.47 scales below the mode, where a
+    Gumbel is with chance e^-87 (one such draw made a ratio of 2.6e10 under RPO's shift). Here that draw is half the
+    grid's step (2^-25: 2.85 scales below the mode, where a Gumbel is with chance 2^-25)."""
+
+    def rsample(self, sample_shape=torch.Size()):
+        u = torch.rand(self._extended_shape(sample_shape), dtype=self.loc.dtype, device=self.loc.device)
+        return self.loc - self.scale * torch.log(-torch.log(u.clamp(min=torch.finfo(u.dtype).eps / 4)))
+
+    def sample(self, sample_shape=torch.Size()):
+        with torch.no_grad():
+            return self.rsample(sample_shape)
+
 
 DISTRIBUTIONS = {"normal": Normal, "laplace": Laplace, "gumbel": Gumbel}
 
@@ -178,6 +195,10 @@ def layer_init(layer, std=np.sqrt(2), bias_const=0.0):
 
 
 class Agent(nn.Module):
+    """The rollout samples `get_dist(x)` and values states by `get_value(x)`; the update scores
+    `get_action_and_value(x, action)`. Change the policy in `get_dist` (and the critic in `critic`): before it trains,
+    the run checks that the three agree (`check_agent`), and stops in one line naming the method if they do not."""
+
     def __init__(self, obs_dim, action_dim, dist="normal", rpo_alpha=0.0, hidden=64):
         super().__init__()
         self.dist = DISTRIBUTIONS[dist]
@@ -612,18 +633,23 @@ class Run:
     def __init__(self, args):
         self.args, self.stop, self.handlers, self.bar, self.envs = args, [], {}, None, None
         self.recent_returns = deque(maxlen=10)  # of the progress and the closing line
-        self.checkpoint = load_file(checkpoint_file(args.resume)) if args.resume else None
-        if self.checkpoint is None:
+        self.lock, self.checkpoint = None, None
+        if args.resume:  # the folder's one writer first, then its checkpoint: the one no other process is writing
+            self.dir = os.path.dirname(os.path.abspath(checkpoint_file(args.resume)))
+            self.claim()
+            self.checkpoint = load_file(checkpoint_file(args.resume))
+        if self.checkpoint is None:  # the folder is made (exclusively) when the run first writes: see `claim`
             name = f"{args.env_id.replace('/', '-')}__{args.exp_name}__{args.seed}__{int(time.time())}"
             self.dir, self.last_checkpoint, self.global_step, videos = os.path.join(args.runs_dir, name), None, 0, ""
             self.reset_seed = args.seed
         else:
-            self.dir = os.path.dirname(os.path.abspath(checkpoint_file(args.resume)))
             self.last_checkpoint, self.global_step = self.checkpoint["iteration"], self.checkpoint["global_step"]
             self.reset_seed = int(np.random.SeedSequence([args.seed, self.last_checkpoint + 1]).generate_state(1)[0])
             videos = f"from_step_{self.global_step}"
         self.name, self.checkpoint_path = os.path.basename(self.dir), os.path.join(self.dir, "checkpoint.pt")
         self.start_iteration, self.video_dir = (self.last_checkpoint or 0) + 1, os.path.join(self.dir, "videos", videos)
+        if getattr(args, "capture_video", False) and self.lock is None:  # videos: the folder is made with the envs
+            self.claim()
         # a checkpoint from before "finished" existed is finished at its last iteration
         self.finished = self.checkpoint is not None and self.checkpoint.get("finished", self.start_iteration >
                                                                             args.num_iterations)
@@ -636,8 +662,62 @@ class Run:
         if self.done and not self.finished:
             print(f"run {self.dir} is at global step {self.global_step}, --stop-after {args.stop_after}: nothing "
                   "to do; a larger --stop-after, or none, goes on", flush=True)
-        if self.checkpoint is not None:  # the checkpoint's, should a kill have come between the two writes
-            self.write_status(self.last_checkpoint, self.global_step, self.finished)
+        if self.checkpoint is not None and not self.done:  # a kill between the two writes: the checkpoint's
+            status = read_status(self.dir)
+            if status is None or (status["iteration"], status["global_step"]) != (self.last_checkpoint,
+                                                                                   self.global_step):
+                self.write_status(self.last_checkpoint, self.global_step, self.finished)
+        if self.done:  # nothing written: the next writer may come
+            self.release()
+        else:
+            steps = args.num_iterations * args.batch_size
+            if steps != args.total_timesteps:
+                print(f"--total-timesteps {args.total_timesteps} is not a multiple of the batch of {args.batch_size} "
+                      f"steps: the run makes {steps} ({args.num_iterations} iterations)", flush=True)
+            if self.checkpoint is not None:
+                print(f"resumed {self.dir} at step {self.global_step} of {steps}", flush=True)
+
+    def claim(self):
+        """Make this process the run folder's one writer: a new run's folder is made here, exclusively (a name
+        taken, by a run started in the same second, say: the next second's), and every run holds an exclusive
+        flock on its folder until it ends (the kernel lets go of a killed writer's). A folder another process
+        holds: a one-line exit naming it (status.json's `writer`)."""
+        if self.checkpoint is None and not self.args.resume:
+            head, stamp = self.dir.rsplit("__", 1)
+            with exit_on(OSError, lambda e: f"cannot write the run folder {self.dir} ({e}); run from a writable "
+                                            "directory or pick one with --runs-dir"):
+                os.makedirs(os.path.dirname(self.dir) or ".", exist_ok=True)
+                stamp = int(stamp)
+                while True:
+                    try:
+                        os.mkdir(f"{head}__{stamp}")
+                        break
+                    except FileExistsError:
+                        stamp += 1
+            old, self.dir = self.dir, f"{head}__{stamp}"
+            self.name, self.checkpoint_path = os.path.basename(self.dir), os.path.join(self.dir, "checkpoint.pt")
+            self.video_dir = self.video_dir.replace(old, self.dir, 1)
+        try:
+            import fcntl
+        except ImportError:  # not POSIX (Windows): no lock
+            return
+        with exit_on(OSError, lambda e: f"cannot open the run folder {self.dir} ({e}); give a run folder or its "
+                                        "checkpoint.pt"):
+            self.lock = os.open(self.dir, os.O_RDONLY)
+        try:
+            fcntl.flock(self.lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            writer = (read_status(self.dir) or {}).get("writer", "another process")
+            self.release()
+            sys.exit(f"error: the run folder {self.dir} is being written by {writer}; one process writes a run: "
+                     "wait for it to end (or stop it), then --resume")
+        self.writer_id = f"pid {os.getpid()} on {socket.gethostname()}"
+
+    def release(self):
+        """Let go of the run folder (after the last write)."""
+        if self.lock is not None:
+            os.close(self.lock)
+            self.lock = None
 
     def open_writer(self):
         """The TensorBoard writer (wandb mirrors it with --track), or a one-line exit. On a resume, TensorBoard's
@@ -650,14 +730,18 @@ class Run:
                        config=vars(args), name=self.name, save_code=True)
         with exit_on(ImportError, lambda e: f"logging needs tensorboard ({e}); fix: pip install tensorboard"):
             from torch.utils.tensorboard import SummaryWriter
+        if self.lock is None:
+            self.claim()
         with exit_on(OSError, lambda e: f"cannot write the run folder {self.dir} ({e}); run from a writable "
                                         "directory or pick one with --runs-dir"):
             self.writer = SummaryWriter(self.dir, flush_secs=10,
                                         purge_step=self.global_step + 1 if self.checkpoint else None)
-            if self.checkpoint is None:
+            if self.checkpoint is None:  # with the threads torch uses (OMP_NUM_THREADS sets --torch-threads 0's)
                 self.writer.add_text("hyperparameters", "|param|value|\n|-|-|\n%s" % (
-                    "\n".join([f"|{key}|{value}|" for key, value in vars(args).items()])))
+                    "\n".join([f"|{key}|{value}|" for key, value in {**vars(args), "torch_threads_used":
+                                                                     torch.get_num_threads()}.items()])))
             self.writer.flush()
+        print(f"torch threads: {torch.get_num_threads()} (--torch-threads {args.torch_threads})", flush=True)
         return self.writer
 
     def start(self, agent, optimizer, envs, generators):
@@ -739,7 +823,7 @@ class Run:
                  else "interrupted" if self.stop else "running")  # a piece whose end a signal reached is whole
         status = {"state": state, "global_step": global_step, "iteration": iteration, "num_iterations":
                   args.num_iterations, "total_timesteps": args.total_timesteps, "stop_after": args.stop_after,
-                  "args": vars(args)}
+                  "writer": getattr(self, "writer_id", None), "args": vars(args)}
         with open(f"{path}.tmp", "w") as f:
             json.dump(status, f, indent=1, default=str)
         os.replace(f"{path}.tmp", path)
@@ -786,7 +870,8 @@ class Run:
                              agent.actor_logstd.shape[1], "agent": agent.state_dict(), "obs_rms": obs_stats},
                             os.path.join(self.dir, "model.pt"))
         device = agent.actor_logstd.device
-        returns = evaluate(agent, obs_stats, args, episodes, args.seed, device, self.stop) if episodes else []
+        returns = self.evaluation(lambda: evaluate(agent, obs_stats, args, episodes, args.seed, device, self.stop)
+                                  if episodes else [])
         if self.stop:
             self.exit_interrupted()
         if returns:
@@ -795,6 +880,16 @@ class Run:
                   f"{' '.join(f'{r:.3f}' for r in returns)}", flush=True)
         self.save(args.num_iterations, global_step, finished=True)
         print(f"finished {self.dir}: {global_step} steps, {recent}; {logs}", flush=True)
+
+    def evaluation(self, evaluate):
+        """The final evaluation's returns; one that fails (an Agent whose distribution cannot act, say) is said in
+        one line and leaves none: the trained run still ends "finished"."""
+        try:
+            return evaluate()
+        except Exception as e:
+            print(f"warning: the final evaluation failed ({type(e).__name__}: {' '.join(str(e).split())}); the "
+                  "run is finished without it (--eval-model evaluates a saved model.pt)", file=sys.stderr, flush=True)
+            return []
 
     def __enter__(self):
         return self
@@ -817,6 +912,7 @@ class Run:
                 for video in sorted(glob.glob(os.path.join(self.dir, "videos", "**", "*.mp4"), recursive=True)):
                     wandb.log({"videos": wandb.Video(video)})
             wandb.finish()
+        self.release()
         for s, handler in self.handlers.items():  # last: a signal during the teardown still exits EXIT_INTERRUPTED
             signal.signal(s, handler)
 
@@ -827,6 +923,15 @@ class Run:
         print(f"stopped by signal {self.stop[0]}: checkpoint of iteration {self.last_checkpoint} in "
               f"{self.checkpoint_path}; continue with --resume {self.dir}", file=sys.stderr, flush=True)
         raise SystemExit(EXIT_INTERRUPTED)
+
+
+def read_status(folder):
+    """A run folder's status.json, or None (none yet, or unreadable)."""
+    try:
+        with open(os.path.join(folder, "status.json")) as f:
+            return json.load(f)
+    except (OSError, ValueError):
+        return None
 
 
 def checkpoint_file(path):
@@ -906,6 +1011,42 @@ def restore_training(checkpoint, agent, adam, envs, generators):
     return checkpoint["learning_rate"]
 
 
+def check_agent(agent, x):
+    """Stop the run, in one line naming the method, if the Agent's methods disagree on observations x: the rollout
+    samples `get_dist(x)` and values by `get_value(x)`, the update scores `get_action_and_value(x, action)`
+    (compared unperturbed: alpha 0), and CleanRL's rollout call `get_action_and_value(x)` must draw get_dist's
+    sample. torch's generators are left as they were, so the run's numbers do not change."""
+    device = x.device
+    with torch.random.fork_rng(devices=[device] if device.type == "cuda" else [], device_type=device.type), \
+            torch.no_grad():
+        alpha, agent.rpo_alpha = agent.rpo_alpha, 0.0
+        try:
+            torch.manual_seed(0)
+            dist = agent.get_dist(x)
+            action = dist.sample()
+            logprob = dist.log_prob(action).sum(1)
+            torch.manual_seed(0)
+            try:
+                own_action, own_logprob, _, _ = agent.get_action_and_value(x)
+                _, scored_logprob, scored_entropy, scored_value = agent.get_action_and_value(x, action)
+            except NotImplementedError:  # an entropy without a closed form, say: the update raises it itself
+                return
+            pairs = {"get_action_and_value(x)'s action (get_dist(x)'s sample)": (own_action, action),
+                     "get_action_and_value(x)'s log-probability": (own_logprob, logprob),
+                     "get_action_and_value(x, action)'s log-probability": (scored_logprob, logprob),
+                     "get_action_and_value(x, action)'s value": (scored_value.view(-1), agent.get_value(x).view(-1))}
+            with contextlib.suppress(NotImplementedError):  # (a tanh-squashed Normal has no entropy to compare)
+                pairs["get_action_and_value(x, action)'s entropy"] = (scored_entropy, dist.entropy().sum(1))
+            wrong = [what for what, (a, b) in pairs.items() if a.shape != b.shape or not torch.allclose(
+                a.float(), b.float(), rtol=1e-4, atol=1e-5)]
+        finally:
+            agent.rpo_alpha = alpha
+    if wrong:
+        sys.exit(f"error: the Agent's methods disagree: {wrong[0]} is not what get_dist(x) and get_value(x) give; "
+                 "the rollout samples get_dist and values by get_value, the update scores get_action_and_value: "
+                 "change the policy in get_dist (and the critic in critic), and have get_action_and_value call them")
+
+
 def numpy_policy(agent):
     """The rollout's policy, unperturbed, as a numpy function (obs, noise) -> loc + scale * noise of the Agent's
     current weights (its actor_mean's Linear layers with tanh between, its actor_logstd): Normal, Laplace and Gumbel
@@ -931,21 +1072,23 @@ def rollout_policy(agent, next_obs, obs):
     without loc and scale, a tanh-squashed one) acts by torch's `agent.get_dist(obs).sample()` from then on, as one
     line says: slower, but the rollout then samples the policy whose log-probabilities the update uses."""
     device = next(agent.parameters()).device
+    examples = np.concatenate([next_obs, obs.reshape(-1, obs.shape[-1])])
+    examples = examples[::max(1, len(examples) // 32)]  # a few: numpy's matmul goes multithreaded past 64 rows
+    examples = torch.from_numpy(examples).to(device)
+    check_agent(agent, examples)  # the rollout's and the update's policy are one (or one line stops the run)
     if not getattr(agent, "acts_in_torch", False):
         try:  # whatever a changed Agent breaks here sends it to torch
-            examples = np.concatenate([next_obs, obs.reshape(-1, obs.shape[-1])])
-            examples = examples[::max(1, len(examples) // 32)]  # a few: numpy's matmul goes multithreaded past 64 rows
-            dist = agent.get_dist(torch.from_numpy(examples).to(device))
+            dist = agent.get_dist(examples)
             loc, scale = dist.loc.cpu().numpy(), dist.scale.cpu().numpy()
-            policy, zeros = numpy_policy(agent), np.zeros_like(loc)
-            # Normal, Laplace and Gumbel exactly: a LogNormal, or a squashed Normal that keeps a loc and a
-            # scale, samples otherwise, and would pass the comparison below
-            location_scale = type(dist) in DISTRIBUTIONS.values()
-            unit = policy(examples, zeros + 1) - policy(examples, zeros)  # the scale, as numpy computes it
-            if (location_scale and np.allclose(policy(examples, zeros), loc, rtol=1e-4, atol=1e-5)
+            policy, zeros, x = numpy_policy(agent), np.zeros_like(loc), examples.cpu().numpy()
+            # Normal, Laplace and Gumbel exactly, the noise of the family get_dist returns: a LogNormal, or a
+            # squashed Normal that keeps a loc and a scale, samples otherwise, and would pass the comparison below
+            family = FAMILIES.get(type(dist))
+            unit = policy(x, zeros + 1) - policy(x, zeros)  # the scale, as numpy computes it
+            if (family is not None and np.allclose(policy(x, zeros), loc, rtol=1e-4, atol=1e-5)
                     and np.allclose(unit, scale, rtol=1e-4, atol=1e-5)):
-                standard = agent.dist(torch.zeros(loc.shape[1], device=device), torch.ones(loc.shape[1], device=device),
-                                      validate_args=False)
+                standard = family(torch.zeros(loc.shape[1], device=device), torch.ones(loc.shape[1], device=device),
+                                  validate_args=False)
                 noise = iter(standard.sample(obs.shape[:2]).cpu().numpy())  # a step's noise per call
                 return lambda x: policy(x, next(noise))
         except Exception:
@@ -954,7 +1097,33 @@ def rollout_policy(agent, next_obs, obs):
         print("rollout: acting through torch (agent.get_dist(obs).sample()), as numpy_policy does not compute what "
               "Agent.get_dist does (was the Agent changed?); make numpy_policy match it to act in numpy again",
               flush=True)
-    return lambda x: agent.get_dist(torch.from_numpy(x).to(device)).sample().cpu().numpy()
+    return lambda x: sample(agent.get_dist(torch.from_numpy(x).to(device))).cpu().numpy()
+
+
+# the location-scale families the numpy rollout samples, by the type get_dist returns: torch's Gumbel is sampled as
+# this file's Gumbel samples it
+FAMILIES = {Normal: Normal, Laplace: Laplace, torch.distributions.Gumbel: Gumbel, Gumbel: Gumbel}
+
+
+def sample(dist):
+    """dist.sample(); a torch Gumbel's as this file's Gumbel draws it (every draw a point the family can give)."""
+    if isinstance(dist, torch.distributions.Gumbel) and not isinstance(dist, Gumbel):
+        dist = Gumbel(dist.loc, dist.scale, validate_args=False)
+    return dist.sample()
+
+
+def deterministic_action(dist):
+    """The action evaluation takes: the distribution's mean (Normal, Laplace: the location; Gumbel: location + 0.5772
+    scale); a transformed distribution without one (tanh-squashed, say), its base's through its transforms."""
+    try:
+        return dist.mean
+    except NotImplementedError:
+        if not isinstance(dist, torch.distributions.TransformedDistribution):
+            raise
+        action = deterministic_action(dist.base_dist)
+        for transform in dist.transforms:
+            action = transform(action)
+        return action
 
 
 def evaluate(agent, obs_stats, args, episodes, seed, device, stop=()):
@@ -969,7 +1138,7 @@ def evaluate(agent, obs_stats, args, episodes, seed, device, stop=()):
     obs, _ = env.reset(seed=seed)
     while len(returns) < episodes and not stop:
         with torch.inference_mode():
-            action = agent.get_dist(torch.as_tensor(obs[None], device=device)).mean[0].cpu().numpy()
+            action = deterministic_action(agent.get_dist(torch.as_tensor(obs[None], device=device)))[0].cpu().numpy()
         obs, _, terminated, truncated, info = env.step(action.astype(env.action_space.dtype, copy=False))
         if terminated or truncated:
             returns.append(float(info["episode"]["r"]))

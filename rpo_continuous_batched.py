@@ -26,6 +26,7 @@ import os
 import random
 import shutil
 import signal
+import socket
 import sys
 import threading
 import time
@@ -38,7 +39,23 @@ import numpy as np
 import torch
 import torch.nn as nn
 import tyro
-from torch.distributions import Gumbel, Laplace, Normal
+from torch.distributions import Laplace, Normal
+
+
+class Gumbel(torch.distributions.Gumbel):
+    """torch's Gumbel, but every draw a point the family can give at its precision: torch's sampler clamps
+    torch.rand's exact 0 (chance 2^-24 in float32) to the smallest normal float, 4.47 scales below the mode, where a
+    Gumbel is with chance e^-87 (one such draw made a ratio of 2.6e10 under RPO's shift). Here that draw is half the
+    grid's step (2^-25: 2.85 scales below the mode, where a Gumbel is with chance 2^-25)."""
+
+    def rsample(self, sample_shape=torch.Size()):
+        u = torch.rand(self._extended_shape(sample_shape), dtype=self.loc.dtype, device=self.loc.device)
+        return self.loc - self.scale * torch.log(-torch.log(u.clamp(min=torch.finfo(u.dtype).eps / 4)))
+
+    def sample(self, sample_shape=torch.Size()):
+        with torch.no_grad():
+            return self.rsample(sample_shape)
+
 
 DISTRIBUTIONS = {"normal": Normal, "laplace": Laplace, "gumbel": Gumbel}
 
@@ -104,6 +121,10 @@ def layer_init(layer, std=np.sqrt(2), bias_const=0.0):
 
 
 class Agent(nn.Module):
+    """The rollout samples `get_dist(x)` and values states by `get_value(x)`; the update scores
+    `get_action_and_value(x, action)`. Change the policy in `get_dist` (and the critic in `critic`): before it trains,
+    the run checks that the three agree (`check_agent`), and stops in one line naming the method if they do not."""
+
     def __init__(self, obs_dim, action_dim, dist="normal", rpo_alpha=0.0, hidden=64):
         super().__init__()
         self.dist = DISTRIBUTIONS[dist]
@@ -280,9 +301,10 @@ def train(args):
     rollout_steps = torch.arange(args.num_steps, device=device)[:, None].expand(-1, args.num_envs)
 
     # TRY NOT TO MODIFY: start the game
-    global_step = run.start(agent, optimizer)  # a resume restores all before the reset
+    global_step = run.start(agent, optimizer, envs)  # a resume restores all before the reset
     next_obs = envs.reset()
     with run:  # the logs are closed on disk whatever ends the run
+        check_agent(agent, next_obs[:32])  # the rollout's and the update's policy are one (or one line stops the run)
         for iteration in run.iterations():  # to the schedule's end, --stop-after's, or a signal
             # Annealing the rate if instructed to do so.
             frac = 1.0 - (iteration - 1.0) / args.num_iterations
@@ -291,7 +313,7 @@ def train(args):
             with torch.inference_mode():
                 for step in range(args.num_steps):
                     obs[step] = next_obs
-                    actions[step] = agent.get_dist(next_obs).sample()  # raw: the task clamps it
+                    actions[step] = sample(agent.get_dist(next_obs))  # raw: the task clamps it
                     next_obs, rewards[step], dones[step], (episode_returns[step], episode_lengths[step]) = envs.step(
                         actions[step])
                     if run.stop:  # SIGTERM or SIGINT: stop after this step
@@ -384,6 +406,9 @@ class BatchedTask:
     xml, substeps, max_episode_length, obs_dim, action_dim, nconmax, njmax = "", 1, 500, 0, 0, 0, 0
     cpu_engine = "warp"  # --engine auto's simulator on the CPU: the faster one for the task here (docs/batched.md)
     recorded = ()  # the state fields (of qpos, qvel, qacc, xquat) kept after every substep
+    # what a checkpoint keeps of the worlds (with the reset draws' generator and the solver's warm start), so that a
+    # resumed run goes on with the episodes under way, as the run straight through does
+    carried = ("qpos", "qvel", "reset_buf", "progress", "episode_return", "episode_length", "last_obs")
     # what the task has been, newest last: a checkpoint records its version (none: 1), a resume of another is refused
     versions = ("as first built",)
 
@@ -426,10 +451,37 @@ class BatchedTask:
         self.progress = torch.zeros(num_envs, dtype=torch.long, device=self.device)
         self.episode_return = torch.zeros(num_envs, device=self.device)
         self.episode_length = torch.zeros(num_envs, dtype=torch.long, device=self.device)
+        self.last_obs = torch.zeros(num_envs, self.obs_dim, device=self.device)  # IsaacGym's observation buffer
 
     def reset(self):
-        """IsaacGym's reset() returns the observation buffer before the first step: zeros."""
-        return torch.zeros(self.num_envs, self.obs_dim, device=self.device)
+        """IsaacGym's reset() returns the observation buffer: zeros before the first step (after `load_state`, the
+        last step's observations)."""
+        return self.last_obs.clone()
+
+    def close(self):
+        """Nothing to close: the worlds are arrays."""
+
+    def warm_start(self):
+        """The solver's warm start of every world, (num_envs, nv): the last step's accelerations."""
+        if self.engine == "mujoco":
+            return torch.from_numpy(np.stack([data.qacc_warmstart for data in self.worlds]))
+        return self.warp.to_torch(self.data.qacc_warmstart).cpu()
+
+    def state(self):
+        """The worlds as a checkpoint keeps them (on the CPU): `carried`, the warm start and the generator."""
+        state = {name: getattr(self, name).detach().cpu().clone() for name in self.carried}
+        return {**state, "qacc_warmstart": self.warm_start().float(), "generator": self.generator.get_state()}
+
+    def load_state(self, state):
+        """Put back what `state` took (the simulator may be the other engine)."""
+        for name in self.carried:
+            getattr(self, name).copy_(state[name])
+        if self.engine == "mujoco":
+            for data, warm_start in zip(self.worlds, state["qacc_warmstart"].double().numpy()):
+                data.qacc_warmstart[:] = warm_start
+        else:
+            self.warp.to_torch(self.data.qacc_warmstart).copy_(state["qacc_warmstart"])
+        self.generator.set_state(state["generator"])
 
     def simulate(self):
         if self.engine == "mujoco":
@@ -470,7 +522,8 @@ class BatchedTask:
         episode = (self.episode_return.clone(), self.episode_length.clone())
         self.episode_return.masked_fill_(done, 0.0)
         self.episode_length.masked_fill_(done, 0)
-        return obs.clamp(-5.0, 5.0), reward, done.clone(), episode  # reward and done saw the unclipped state
+        self.last_obs = obs.clamp(-5.0, 5.0)  # reward and done saw the unclipped state
+        return self.last_obs, reward, done.clone(), episode
 
 
 CARTPOLE_XML = """
@@ -608,6 +661,8 @@ class BallBalance(BatchedTask):
     versions = ("sensor 0's force and torques after the last substep, soft ball contacts",
                 "IsaacGym's sensor layout, the step's mean, stiff ball contacts")
     sensors = torch.tensor([[0.4 * math.cos(t), 0.4 * math.sin(t), 0.0] for t in (0, 2 * math.pi / 3, 4 * math.pi / 3)])
+
+    carried = BatchedTask.carried + ("targets",)  # the knees' position targets
 
     def __init__(self, num_envs, seed, device, engine="warp"):
         super().__init__(num_envs, seed, device, engine)
@@ -839,24 +894,29 @@ def compile_step(update_step, enabled):
 class Run:
     """A run's folder and what it writes there (TensorBoard events, checkpoint.pt, status.json, model.pt), its
     progress, and the signals that stop it: `train` calls start, iterations, end_iteration and finish, inside
-    `with run:`. --resume continues the checkpoint's folder on the same step axis, with new episodes (simulators'
-    states are not in checkpoints) seeded by (seed, iteration)."""
+    `with run:`. --resume continues the checkpoint's folder on the same step axis, and its worlds where they were
+    (their state is in the checkpoint: `snapshot`)."""
 
     def __init__(self, args):
         self.args, self.stop, self.handlers, self.bar, self.envs = args, [], {}, None, None
         self.recent_returns = deque(maxlen=10)  # of the progress and the closing line
-        self.checkpoint = load_file(checkpoint_file(args.resume)) if args.resume else None
-        if self.checkpoint is None:
+        self.lock, self.checkpoint = None, None
+        if args.resume:  # the folder's one writer first, then its checkpoint: the one no other process is writing
+            self.dir = os.path.dirname(os.path.abspath(checkpoint_file(args.resume)))
+            self.claim()
+            self.checkpoint = load_file(checkpoint_file(args.resume))
+        if self.checkpoint is None:  # the folder is made (exclusively) when the run first writes: see `claim`
             name = f"{args.env_id.replace('/', '-')}__{args.exp_name}__{args.seed}__{int(time.time())}"
             self.dir, self.last_checkpoint, self.global_step, videos = os.path.join(args.runs_dir, name), None, 0, ""
             self.reset_seed = args.seed
         else:
-            self.dir = os.path.dirname(os.path.abspath(checkpoint_file(args.resume)))
             self.last_checkpoint, self.global_step = self.checkpoint["iteration"], self.checkpoint["global_step"]
             self.reset_seed = int(np.random.SeedSequence([args.seed, self.last_checkpoint + 1]).generate_state(1)[0])
             videos = f"from_step_{self.global_step}"
         self.name, self.checkpoint_path = os.path.basename(self.dir), os.path.join(self.dir, "checkpoint.pt")
         self.start_iteration, self.video_dir = (self.last_checkpoint or 0) + 1, os.path.join(self.dir, "videos", videos)
+        if getattr(args, "capture_video", False) and self.lock is None:  # videos: the folder is made with the envs
+            self.claim()
         # a checkpoint from before "finished" existed is finished at its last iteration
         self.finished = self.checkpoint is not None and self.checkpoint.get("finished", self.start_iteration >
                                                                             args.num_iterations)
@@ -869,8 +929,62 @@ class Run:
         if self.done and not self.finished:
             print(f"run {self.dir} is at global step {self.global_step}, --stop-after {args.stop_after}: nothing "
                   "to do; a larger --stop-after, or none, goes on", flush=True)
-        if self.checkpoint is not None:  # the checkpoint's, should a kill have come between the two writes
-            self.write_status(self.last_checkpoint, self.global_step, self.finished)
+        if self.checkpoint is not None and not self.done:  # a kill between the two writes: the checkpoint's
+            status = read_status(self.dir)
+            if status is None or (status["iteration"], status["global_step"]) != (self.last_checkpoint,
+                                                                                   self.global_step):
+                self.write_status(self.last_checkpoint, self.global_step, self.finished)
+        if self.done:  # nothing written: the next writer may come
+            self.release()
+        else:
+            steps = args.num_iterations * args.batch_size
+            if steps != args.total_timesteps:
+                print(f"--total-timesteps {args.total_timesteps} is not a multiple of the batch of {args.batch_size} "
+                      f"steps: the run makes {steps} ({args.num_iterations} iterations)", flush=True)
+            if self.checkpoint is not None:
+                print(f"resumed {self.dir} at step {self.global_step} of {steps}", flush=True)
+
+    def claim(self):
+        """Make this process the run folder's one writer: a new run's folder is made here, exclusively (a name
+        taken, by a run started in the same second, say: the next second's), and every run holds an exclusive
+        flock on its folder until it ends (the kernel lets go of a killed writer's). A folder another process
+        holds: a one-line exit naming it (status.json's `writer`)."""
+        if self.checkpoint is None and not self.args.resume:
+            head, stamp = self.dir.rsplit("__", 1)
+            with exit_on(OSError, lambda e: f"cannot write the run folder {self.dir} ({e}); run from a writable "
+                                            "directory or pick one with --runs-dir"):
+                os.makedirs(os.path.dirname(self.dir) or ".", exist_ok=True)
+                stamp = int(stamp)
+                while True:
+                    try:
+                        os.mkdir(f"{head}__{stamp}")
+                        break
+                    except FileExistsError:
+                        stamp += 1
+            old, self.dir = self.dir, f"{head}__{stamp}"
+            self.name, self.checkpoint_path = os.path.basename(self.dir), os.path.join(self.dir, "checkpoint.pt")
+            self.video_dir = self.video_dir.replace(old, self.dir, 1)
+        try:
+            import fcntl
+        except ImportError:  # not POSIX (Windows): no lock
+            return
+        with exit_on(OSError, lambda e: f"cannot open the run folder {self.dir} ({e}); give a run folder or its "
+                                        "checkpoint.pt"):
+            self.lock = os.open(self.dir, os.O_RDONLY)
+        try:
+            fcntl.flock(self.lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            writer = (read_status(self.dir) or {}).get("writer", "another process")
+            self.release()
+            sys.exit(f"error: the run folder {self.dir} is being written by {writer}; one process writes a run: "
+                     "wait for it to end (or stop it), then --resume")
+        self.writer_id = f"pid {os.getpid()} on {socket.gethostname()}"
+
+    def release(self):
+        """Let go of the run folder (after the last write)."""
+        if self.lock is not None:
+            os.close(self.lock)
+            self.lock = None
 
     def open_writer(self):
         """The TensorBoard writer (wandb mirrors it with --track), or a one-line exit. On a resume, TensorBoard's
@@ -883,27 +997,31 @@ class Run:
                        config=vars(args), name=self.name, save_code=True)
         with exit_on(ImportError, lambda e: f"logging needs tensorboard ({e}); fix: pip install tensorboard"):
             from torch.utils.tensorboard import SummaryWriter
+        if self.lock is None:
+            self.claim()
         with exit_on(OSError, lambda e: f"cannot write the run folder {self.dir} ({e}); run from a writable "
                                         "directory or pick one with --runs-dir"):
             self.writer = SummaryWriter(self.dir, flush_secs=10,
                                         purge_step=self.global_step + 1 if self.checkpoint else None)
-            if self.checkpoint is None:
+            if self.checkpoint is None:  # with the threads torch uses (OMP_NUM_THREADS sets --torch-threads 0's)
                 self.writer.add_text("hyperparameters", "|param|value|\n|-|-|\n%s" % (
-                    "\n".join([f"|{key}|{value}|" for key, value in vars(args).items()])))
+                    "\n".join([f"|{key}|{value}|" for key, value in {**vars(args), "torch_threads_used":
+                                                                     torch.get_num_threads()}.items()])))
             self.writer.flush()
+        print(f"torch threads: {torch.get_num_threads()} (--torch-threads {args.torch_threads})", flush=True)
         return self.writer
 
-    def start(self, agent, optimizer):
+    def start(self, agent, optimizer, envs):
         """Training starts: SIGTERM and SIGINT are caught from now on; a resume puts back the agent, the optimizer
-        and the random-number generators (before the worlds reset); a new run writes its first checkpoint (or exits
-        in one line). Returns the global step."""
-        self.agent, self.optimizer = agent, optimizer
+        and what `snapshot` takes (the worlds too: their reset then returns their last observations); a new run
+        writes its first checkpoint (or exits in one line). Returns the global step."""
+        self.agent, self.optimizer, self.envs = agent, optimizer, envs
         if threading.current_thread() is threading.main_thread():  # only the main thread may set handlers
             self.handlers = {s: signal.signal(s, self.on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
         self.lr = self.args.learning_rate
         if self.checkpoint is not None:
-            self.lr = restore_training(self.checkpoint, agent, optimizer.state)
-        self.state = snapshot()  # what a checkpoint holds besides the agent and the optimizer
+            self.lr = restore_training(self.checkpoint, agent, optimizer.state, envs)
+        self.state = snapshot(envs)  # what a checkpoint holds besides the agent and the optimizer
         if self.checkpoint is None:
             self.save(0, 0)
         self.iteration = self.start_iteration - 1  # the last whole iteration
@@ -942,7 +1060,7 @@ class Run:
         for tag, value in {**scalars, "charts/SPS": sps}.items():
             self.writer.add_scalar(tag, value, global_step)
         self.iteration, self.global_step, self.lr = iteration, global_step, lr
-        self.state = snapshot()
+        self.state = snapshot(self.envs)
         periodic = self.args.checkpoint_every and iteration % self.args.checkpoint_every == 0
         if periodic or iteration == self.last_iteration:
             self.save(iteration, global_step)
@@ -972,7 +1090,7 @@ class Run:
                  else "interrupted" if self.stop else "running")  # a piece whose end a signal reached is whole
         status = {"state": state, "global_step": global_step, "iteration": iteration, "num_iterations":
                   args.num_iterations, "total_timesteps": args.total_timesteps, "stop_after": args.stop_after,
-                  "args": vars(args)}
+                  "writer": getattr(self, "writer_id", None), "args": vars(args)}
         with open(f"{path}.tmp", "w") as f:
             json.dump(status, f, indent=1, default=str)
         os.replace(f"{path}.tmp", path)
@@ -1018,7 +1136,8 @@ class Run:
                              agent.actor_logstd.shape[1], "agent": agent.state_dict()},
                             os.path.join(self.dir, "model.pt"))
         device = agent.actor_logstd.device
-        returns = evaluate(agent, args, episodes, args.seed, device, self.stop) if episodes else []
+        returns = self.evaluation(lambda: evaluate(agent, args, episodes, args.seed, device, self.stop)
+                                  if episodes else [])
         if self.stop:
             self.exit_interrupted()
         if returns:
@@ -1027,6 +1146,16 @@ class Run:
                   f"{' '.join(f'{r:.3f}' for r in returns)}", flush=True)
         self.save(args.num_iterations, global_step, finished=True)
         print(f"finished {self.dir}: {global_step} steps, {recent}; {logs}", flush=True)
+
+    def evaluation(self, evaluate):
+        """The final evaluation's returns; one that fails (an Agent whose distribution cannot act, say) is said in
+        one line and leaves none: the trained run still ends "finished"."""
+        try:
+            return evaluate()
+        except Exception as e:
+            print(f"warning: the final evaluation failed ({type(e).__name__}: {' '.join(str(e).split())}); the "
+                  "run is finished without it (--eval-model evaluates a saved model.pt)", file=sys.stderr, flush=True)
+            return []
 
     def __enter__(self):
         return self
@@ -1045,6 +1174,7 @@ class Run:
             import wandb
 
             wandb.finish()
+        self.release()
         for s, handler in self.handlers.items():  # last: a signal during the teardown still exits EXIT_INTERRUPTED
             signal.signal(s, handler)
 
@@ -1055,6 +1185,15 @@ class Run:
         print(f"stopped by signal {self.stop[0]}: checkpoint of iteration {self.last_checkpoint} in "
               f"{self.checkpoint_path}; continue with --resume {self.dir}", file=sys.stderr, flush=True)
         raise SystemExit(EXIT_INTERRUPTED)
+
+
+def read_status(folder):
+    """A run folder's status.json, or None (none yet, or unreadable)."""
+    try:
+        with open(os.path.join(folder, "status.json")) as f:
+            return json.load(f)
+    except (OSError, ValueError):
+        return None
 
 
 def checkpoint_file(path):
@@ -1093,16 +1232,19 @@ def save_atomically(obj, path):
             os.remove(tmp)
 
 
-def snapshot():
-    """The state of every random-number generator, for the checkpoints. The worlds' own are not kept: a resumed run
-    starts new episodes, its resets drawn from (seed, iteration)."""
+def snapshot(envs):
+    """The state of every random-number generator and of the worlds (`BatchedTask.state`), for the checkpoints."""
     return {"rng": {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state(),
-                    "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_initialized() else None}}
+                    "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_initialized() else None},
+            "worlds": envs.state()}
 
 
-def restore_training(checkpoint, agent, adam):
-    """Put the agent, Adam, alpha and the random-number generators back as `checkpoint` has them; returns its
-    learning rate."""
+def restore_training(checkpoint, agent, adam, envs):
+    """Put the agent, Adam, alpha, the random-number generators and the worlds back as `checkpoint` has them (a
+    checkpoint from before the worlds were kept: new episodes, their resets drawn from (seed, iteration)); returns
+    its learning rate."""
+    if "worlds" in checkpoint:
+        envs.load_state(checkpoint["worlds"])
     agent.load_state_dict(checkpoint["agent"])
     for name, value in checkpoint["adam"].items():
         adam[name].copy_(value)
@@ -1116,6 +1258,63 @@ def restore_training(checkpoint, agent, adam):
     return checkpoint["learning_rate"]
 
 
+def check_agent(agent, x):
+    """Stop the run, in one line naming the method, if the Agent's methods disagree on observations x: the rollout
+    samples `get_dist(x)` and values by `get_value(x)`, the update scores `get_action_and_value(x, action)`
+    (compared unperturbed: alpha 0), and CleanRL's rollout call `get_action_and_value(x)` must draw get_dist's
+    sample. torch's generators are left as they were, so the run's numbers do not change."""
+    device = x.device
+    with torch.random.fork_rng(devices=[device] if device.type == "cuda" else [], device_type=device.type), \
+            torch.no_grad():
+        alpha, agent.rpo_alpha = agent.rpo_alpha, 0.0
+        try:
+            torch.manual_seed(0)
+            dist = agent.get_dist(x)
+            action = dist.sample()
+            logprob = dist.log_prob(action).sum(1)
+            torch.manual_seed(0)
+            try:
+                own_action, own_logprob, _, _ = agent.get_action_and_value(x)
+                _, scored_logprob, scored_entropy, scored_value = agent.get_action_and_value(x, action)
+            except NotImplementedError:  # an entropy without a closed form, say: the update raises it itself
+                return
+            pairs = {"get_action_and_value(x)'s action (get_dist(x)'s sample)": (own_action, action),
+                     "get_action_and_value(x)'s log-probability": (own_logprob, logprob),
+                     "get_action_and_value(x, action)'s log-probability": (scored_logprob, logprob),
+                     "get_action_and_value(x, action)'s value": (scored_value.view(-1), agent.get_value(x).view(-1))}
+            with contextlib.suppress(NotImplementedError):  # (a tanh-squashed Normal has no entropy to compare)
+                pairs["get_action_and_value(x, action)'s entropy"] = (scored_entropy, dist.entropy().sum(1))
+            wrong = [what for what, (a, b) in pairs.items() if a.shape != b.shape or not torch.allclose(
+                a.float(), b.float(), rtol=1e-4, atol=1e-5)]
+        finally:
+            agent.rpo_alpha = alpha
+    if wrong:
+        sys.exit(f"error: the Agent's methods disagree: {wrong[0]} is not what get_dist(x) and get_value(x) give; "
+                 "the rollout samples get_dist and values by get_value, the update scores get_action_and_value: "
+                 "change the policy in get_dist (and the critic in critic), and have get_action_and_value call them")
+
+
+def sample(dist):
+    """dist.sample(); a torch Gumbel's as this file's Gumbel draws it (every draw a point the family can give)."""
+    if isinstance(dist, torch.distributions.Gumbel) and not isinstance(dist, Gumbel):
+        dist = Gumbel(dist.loc, dist.scale, validate_args=False)
+    return dist.sample()
+
+
+def deterministic_action(dist):
+    """The action evaluation takes: the distribution's mean (Normal, Laplace: the location; Gumbel: location + 0.5772
+    scale); a transformed distribution without one (tanh-squashed, say), its base's through its transforms."""
+    try:
+        return dist.mean
+    except NotImplementedError:
+        if not isinstance(dist, torch.distributions.TransformedDistribution):
+            raise
+        action = deterministic_action(dist.base_dist)
+        for transform in dist.transforms:
+            action = transform(action)
+        return action
+
+
 def evaluate(agent, args, episodes, seed, device, stop=()):
     """Returns of `episodes` episodes of the mean action, one per world of a new batch reset from `seed`."""
     envs = make_envs(args.env_id, episodes, seed, device, args.engine)
@@ -1123,7 +1322,7 @@ def evaluate(agent, args, episodes, seed, device, stop=()):
     finished = torch.zeros(episodes, dtype=torch.bool, device=device)
     while not finished.all() and not stop:
         with torch.inference_mode():
-            obs, _, done, (episode_return, _) = envs.step(agent.get_dist(obs).mean)
+            obs, _, done, (episode_return, _) = envs.step(deterministic_action(agent.get_dist(obs)))
         returns = torch.where(done & ~finished, episode_return, returns)
         finished |= done
     return returns.tolist() if not stop else []

@@ -208,9 +208,10 @@ class Job:
     def spec(self, out):
         """What a worker needs to run the job, in plain values (a Ray task needs nothing of this repository)."""
         log, marker, lock = paths(out, self)
+        args = resolve(self.method.script, tuple(self.command(out)[2:]))
         return {"name": self.name, "out": str(out), "prefix": self.run_prefix(), "fresh": self.command(out),
                 "resume": self.command(out, RESUME), "job": self.command(out), "stop_after": self.stop_after,
-                "log": str(log), "marker": str(marker), "lock": str(lock)}
+                "log": str(log), "marker": str(marker), "lock": str(lock), "torch_threads": args["torch_threads"]}
 
 
 RESUME = "{run folder}"  # in a job's spec, where its resume command names the run folder
@@ -253,7 +254,7 @@ def resolve(script, tokens):
         with contextlib.redirect_stdout(said), contextlib.redirect_stderr(said):
             args = module.check_args(tyro.cli(module.Args, args=list(tokens)))
             if hasattr(module, "sweep_runs"):  # entropy sweep: one run per coefficient
-                module.check_ent_coefs(args)
+                module.check_ent_coefs(args, tokens)
                 runs = module.sweep_runs(args)
                 args = runs[0] if len(runs) == 1 else dataclasses.replace(args, ent_coef=None)
     except SystemExit as e:
@@ -289,15 +290,31 @@ SWEEP_SETS = {"env_id": "--env-ids", "seed": "--seeds", "total_timesteps": "--to
               "resume": "a rerun (it resumes by itself)"}
 
 
+# the fields that make a method what its label says: a flag after `--` may not change them, whatever the method
+# (`--methods rpo -- --rpo-alpha 0` would train PPO labelled rpo); a named method carries each value
+DEFINING = ("rpo_alpha", "dist", "method", "ent_coef", "ent_coefs")
+
+
 def check_overrides(job, out):
     """A one-line exit if the flags after `--` change what the sweep sets itself (the job would train a run its
-    name, its reruns and plot.py never find) or what the job's method sets (the run would be mislabelled)."""
+    name, its reruns and plot.py never find), what the job's method sets, or what defines any method (DEFINING: the
+    run would be mislabelled)."""
     args = resolve(job.method.script, tuple(job.command(out)[2:]))
     own = resolve(job.method.script, tuple(job.command(out, method_last=True)[2:]))
     for name in [t[2:].replace("-", "_") for t in job.method.flags if t.startswith("--")]:
         if args[name] != own[name]:
             sys.exit(f"error: the flags after -- change --{name.replace('_', '-')}, which method {job.method.label} "
                      "sets; drop it from after --, or name another method")
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):  # the method alone
+        defined = plain(vars(tyro.cli(script_module(job.method.script).Args, args=[*job.method.flags,
+                                                                                   *job.method.after])))
+    for name in DEFINING:
+        if name == "ent_coef" and "ent_coefs" in args:  # the entropy sweep's runs take theirs from --ent-coefs
+            continue
+        if name in args and args[name] != defined[name]:
+            sys.exit(f"error: the flags after -- change --{name.replace('_', '-')}, which makes method "
+                     f"{job.method.label} what its label says ({name}={defined[name]!r}); name the method that has "
+                     f"the value you want (--methods: {', '.join(METHODS)}), or drop it from after --")
     meant = {"env_id": job.env_id, "seed": job.seed, "total_timesteps": job.total_timesteps,
              "exp_name": job.method.label, "runs_dir": str(out), "stop_after": job.stop_after, "resume": None}
     for name, value in meant.items():
@@ -474,7 +491,10 @@ def run_job(spec, stop=None):
         with open(log_path, "a") as log:
             log.write(f"$ {' '.join(cmd)}\n")
             log.flush()
-            env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}  # one thread per job
+            # one thread per job (numpy's BLAS too); a job at --torch-threads 0 (torch's own count) keeps the
+            # machine's setting, so that the flag means in a sweep what it means by hand
+            one = {} if spec["torch_threads"] == 0 else {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+            env = {**os.environ, **one}
             proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=spec["out"], env=env,
                                     start_new_session=True, pass_fds=(lock,))
             who = {"pid": proc.pid, "host": socket.gethostname(), "runner_pid": os.getpid()}

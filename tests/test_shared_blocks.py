@@ -103,7 +103,8 @@ BATCHED = "rpo_continuous_batched.py"
 BATCHED_SHARED = ["DISTRIBUTIONS", "layer_init", "Agent", "compute_gae", "ppo_loss", "ratio_stats",
                   "explained_variance", "flatten_parameters", "clip_grad_norm", "adam_state", "adam_step", "FlatAdam",
                   "EXIT_INTERRUPTED", "NUMPY_GLOBALS", "exit_on", "parse_args", "compile_step",
-                  "checkpoint_file", "load_file", "save_atomically"]
+                  "checkpoint_file", "load_file", "save_atomically", "Gumbel", "check_agent", "sample",
+                  "deterministic_action", "read_status"]
 
 
 @pytest.mark.parametrize("name", BATCHED_SHARED)
@@ -125,7 +126,8 @@ def test_the_batched_script_reads_in_the_same_order():
     assert all(starts[name] > banners[1] for name in ["simulator", "BatchedTask", "Cartpole", "BallBalance", "TASKS",
                                                       "check_args", "parse_args", "Run", "load_file", "snapshot",
                                                       "restore_training", "evaluate", "evaluate_saved"])
-    # the Run is the others' but for what the batched worlds lack: normalization statistics, envs to restore, videos
+    # the Run is the others' but for what the batched worlds lack (normalization statistics, videos) and what they
+    # keep instead (their own state: `snapshot`)
     run = difflib.unified_diff(source_of("ppo_continuous.py", "Run"), source_of(BATCHED, "Run"), n=0, lineterm="")
     changed = [line for line in run if line[:1] in "+-" and line[:3] not in ("+++", "---")]
-    assert len(changed) <= 26 and not any("normalization" in line for line in changed if line[0] == "+")
+    assert len(changed) <= 30 and not any("normalization" in line for line in changed if line[0] == "+")

@@ -37,13 +37,13 @@ def test_cross_product_and_default_seeds():
     args = sweep.parse_args(["--scripts", "rpo_continuous.py", "ppo_continuous.py", "--env-ids", "A-v0", "B-v1"])
     assert args.seeds == 10 == sweep.PAPER_SEEDS
     cmds = dry_run("--scripts", "rpo_continuous.py", "ppo_continuous.py", "--env-ids", "Pendulum-v1",
-                   "dm_control/walker-walk-v0", "--total-timesteps", "8000000", "--", "--dist", "laplace")
+                   "dm_control/walker-walk-v0", "--total-timesteps", "8000000", "--", "--gamma", "0.98")
     assert len(cmds) == 2 * 2 * 10
     combos = {(c[1].rsplit("/", 1)[1], flag(c, "--env-id"), int(flag(c, "--seed"))) for c in cmds}
     assert combos == {(s, e, seed) for s in ("rpo_continuous.py", "ppo_continuous.py")
                       for e in ("Pendulum-v1", "dm_control/walker-walk-v0") for seed in range(1, 11)}
     for c in cmds:  # the extra flags reach every job, after the sweep's own
-        assert c[-2:] == ["--dist", "laplace"] and flag(c, "--total-timesteps") == "8000000"
+        assert c[-2:] == ["--gamma", "0.98"] and flag(c, "--total-timesteps") == "8000000"
         assert flag(c, "--exp-name") == c[1].rsplit("/", 1)[1][:-3]
 
 
