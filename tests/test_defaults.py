@@ -34,6 +34,25 @@ def test_table_2_defaults(script):
     assert args.exp_name == script[: -len(".py")]
 
 
+# rpo_continuous_batched.py's source: CleanRL's cleanrl/ppo_continuous_action_isaacgym/ppo_continuous_action_isaacgym.py
+# (commit 14344d7), whose parse_args defaults are these; its networks are two hidden layers of 256. Where the script
+# departs from it, on purpose: total_timesteps (the paper's figure 8 runs 100M; CleanRL's default is 30M).
+CLEANRL_ISAACGYM = {"learning_rate": 0.0026, "num_envs": 4096, "num_steps": 16, "anneal_lr": False, "gamma": 0.99,
+                    "gae_lambda": 0.95, "num_minibatches": 2, "update_epochs": 4, "norm_adv": True, "clip_coef": 0.2,
+                    "clip_vloss": False, "ent_coef": 0.0, "vf_coef": 2.0, "max_grad_norm": 1.0, "target_kl": None,
+                    "hidden": 256, "seed": 1, "torch_deterministic": True, "cuda": True, "track": False,
+                    "dist": "normal"}
+
+
+def test_the_batched_defaults_are_cleanrls_isaacgym_settings():
+    """Not Table 2's (IsaacGym's batches of 4,096 worlds x 16 steps are another regime): CleanRL's IsaacGym PPO's,
+    which the paper's figure 8 ran; RPO at the paper's alpha, the paper's 100M steps."""
+    args = load_script(BATCHED).Args()
+    for field, value in CLEANRL_ISAACGYM.items():
+        assert getattr(args, field) == value, field
+    assert (args.rpo_alpha, args.total_timesteps) == (0.5, 100_000_000)
+
+
 def test_runtime_fields_are_computed():
     module = load_script("ppo_continuous.py")
     args = module.check_args(module.Args())
