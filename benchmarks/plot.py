@@ -1,32 +1,49 @@
-"""Turn a folder of runs into the paper's figures and tables.
+"""Turn a folder of runs into the paper's figures and tables, and the per-run data they are computed from.
 
-    python benchmarks/plot.py runs --out figures [--smooth 10] [--env-ids ...] [--methods ...] [--reference CSV]
+    python benchmarks/plot.py RUNS --out OUT [--smooth 10] [--env-ids ...] [--methods ...] [--reference CSV] [--at X]
+    python benchmarks/plot.py --data OUT --out OUT2 [the same options]   # the same outputs, from OUT's data alone
 
 Reads the TensorBoard event files under RUNS (tensorboard's own reader), one run per folder named
 as the scripts name them, `<env>__<method>__<seed>__<unix time>` (the method is the run's exp_name;
 `benchmarks/sweep.py` sets it to the method's label). A (task, method, seed) found more than once
-(a job rerun from scratch) counts once: the run that got furthest. Writes into OUT:
+(a job rerun from scratch) counts once: the run that got furthest. Every output is computed from the data it
+writes into OUT, and `--data OUT` (with no event files) rebuilds them byte for byte, figures included: events ->
+the data's tables -> their files' bytes -> the same tables -> every output, so the two ways cannot disagree. The
+data:
+- `episodes.csv.gz`: every logged episode of every run (`charts/episodic_return`, `charts/episodic_length`),
+  columns run (the folder's name), task, method, seed, step, return, length, each run's in the order logged;
+- `iterations.csv.gz`: each run's per-iteration scalars, columns run, task, method, seed, step, wall_time (seconds
+  since 1970, to the ms: training rates can be recomputed) and one a tag the run logged (`losses/entropy`,
+  `losses/approx_kl`, `losses/clipfrac`, `charts/learning_rate`, `charts/rpo_alpha`, `charts/SPS`, ...);
+- `runs.csv`'s first columns: run, task, method, seed and status.json's total_timesteps, stop_after and state.
+Values are float32 as TensorBoard stores them, written `%.9g`; rows sorted by task, method, seed, step; gzip with
+no time stamp, so a rebuild writes the same bytes. Writes into OUT besides:
 - `returns.png`, `entropy.png`: `charts/episodic_return` and `losses/entropy` against timesteps, one
   panel per task, mean over seeds with a band of one sample standard deviation (ddof 1, as the table's),
   each method in a fixed colour, and a sweep's coefficients (`..._ent<c>`, `..._alpha<a>`) in colours
   ordered by value;
-- `table.md`, `table.csv`: the final return per task and method, Table-3 style (see FINAL), and
-  `runs.csv`: each run's final return, final entropy, the step it reached (its last logged step), the
-  schedule's total (`--total-timesteps`) and its state (status.json's: finished, stopped_early, ...).
+- `table.md`, `table.csv`: the return per task and method, Table-3 style: each run's mean episodic return over the
+  last tenth of its steps, (0.9 X, X], X the step the run reached (its last logged step of any tag: its last
+  iteration's), mean ± std over seeds (see WINDOW; a run with no episode there counts for none); table.csv also the
+  final return, the mean of each run's last 10 episodes (see FINAL). `runs.csv`: each run's return (and the
+  episodes it is the mean of), final return, final entropy, the step it reached (X, `last_step`), the schedule's
+  total (`--total-timesteps`), `--stop-after` and its state (status.json's: finished, stopped_early, ...).
   Runs stopped before their schedule's end (`--stop-after`, or interrupted) are said to be, e.g. "1.0M of
   8M steps", in the table, the legends, the coefficient outputs and the aggregates: never shown as finished
   shorter runs;
 - `coefficients.png`, `coefficients.md`, `coefficients.csv`, when the runs hold a sweep of two or more
-  coefficients (`rpo_alpha<a>`, `..._ent<c>`): final return and final entropy against the coefficient on
+  coefficients (`rpo_alpha<a>`, `..._ent<c>`): the table's return and final entropy against the coefficient on
   a log axis, mean ± sample std over seeds, PPO and RPO at their defaults as dashed lines;
 - `comparisons.md`, `comparisons.csv`, when PPO ran (`ppo`; in a folder of the batched script's runs
-  alone, `ppo_batched`): each other method against it on each task, the difference of mean final returns,
-  the share of seed pairs the method wins and an exact permutation test's p-value;
+  alone, `ppo_batched`): each other method against it on each task, by the table's return: the difference of
+  the means, the share of seed pairs the method wins and an exact permutation test's p-value;
 - `comparisons-ppo_<dist>.md`, `.csv`, for each `ppo_<dist>` with its `rpo_<dist>` (figure 5's Laplace and
   Gumbel): the perturbed distribution against its own base, the same way;
 - `aggregates.md`, `aggregates.csv`, `aggregates.png`, `improvement.png`: rliable's IQM and mean of
-  normalized scores with 95% stratified-bootstrap intervals, and the probability that RPO improves on
-  each other method, and each `rpo_<dist>` on its `ppo_<dist>` (needs the `benchmarks` extra's rliable).
+  normalized scores of the table's return with 95% stratified-bootstrap intervals, and the probability that RPO
+  improves on each other method, and each `rpo_<dist>` on its `ppo_<dist>` (needs the `benchmarks` extra's
+  rliable; a line on stderr for each bootstrap, a progress bar on a terminal);
+- `at_steps.md`, `at_steps.csv`, with `--at X ...`: the same statistic at each step X, over the seeds that reached it.
 With `--reference FILE`, a CSV of published final returns (columns task, method, mean, std, seeds, steps,
 source), table.md gets a column for each method, source and step count of it, `method: source, steps`, right after
 the method's own (several rows of one task there: one cell, " / " between them).
@@ -40,6 +57,7 @@ import sys
 import warnings
 import zlib
 from collections import defaultdict
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -49,8 +67,10 @@ from benchmarks.common import read_scalars, run_dirs  # noqa: E402
 from benchmarks.sweep import ALPHAS, ENT_COEFS  # noqa: E402
 
 LAST_EPISODES = 10
-FINAL = (f"final return: the mean of the last {LAST_EPISODES} logged episodic returns of each run (one an episode); "
-         "mean ± std over seeds (n)")
+RUN_WINDOW = ("return: each run's mean logged episodic return over the last tenth of its steps, (0.9 X, X], X the "
+              "step the run reached (its last logged step, runs.csv's last_step)")
+WINDOW = f"{RUN_WINDOW}; mean ± std over seeds (n)"
+FINAL = f"final return: the mean of the last {LAST_EPISODES} logged episodic returns of each run (one an episode)"
 # fixed colours: a method looks the same in every figure; others get one from their name
 COLORS = {"ppo": "tab:blue", "rpo": "tab:red", "rad": "tab:green", "drac": "tab:purple", "rpo_anneal": "tab:orange",
           # the dists preset (figure 5): PPO's in blues, RPO's in reds and browns, the Gaussian as PPO and RPO
@@ -121,9 +141,34 @@ def task_id(env_slug):
     return "dm_control/" + env_slug[len("dm_control-"):] if env_slug.startswith("dm_control-") else env_slug
 
 
-def load_runs(root, env_ids=None, methods=None):
-    """{(task, method): {seed: scalars}}, with one run per seed, and {(task, method, seed): (last step, the schedule's
-    total or None, state or "")} from the run's status.json; only of `env_ids` and `methods` when given."""
+# The per-run data every output is computed from, written into OUT and read back by --data. Events and data go the
+# same way: events -> Data -> the files' bytes -> Data -> runs -> every output, so the two cannot disagree.
+EPISODE_TAGS = {"charts/episodic_return": "return", "charts/episodic_length": "length"}  # one point an episode
+# runs.csv's first columns: the run's folder name, its ids and its status.json's
+RUN_COLUMNS = ["run", "task", "method", "seed", "total_timesteps", "stop_after", "state"]
+DATA_FILES = ("episodes.csv.gz", "iterations.csv.gz")
+# %.9g keeps every float32 TensorBoard stores; wall times (seconds since 1970) to the millisecond
+FORMATS = {"wall_time": "%.3f"}
+FLOAT_FORMAT = "%.9g"
+
+
+@dataclass
+class Data:
+    """A folder of runs as plain tables: `runs`, one dict a run (RUN_COLUMNS: its folder's name, task, method, seed,
+    and status.json's total_timesteps, stop_after and state); `episodes` (run, task, method, seed, step, return,
+    length: every logged episode, each run's in the order logged); `iterations` (run, task, method, seed, step,
+    wall_time and a column for every other tag, `losses/entropy`, `charts/SPS`, ...: a row for each step a run
+    logged them at, empty where a tag was not logged or logged NaN)."""
+    runs: list
+    episodes: "pd.DataFrame"
+    iterations: "pd.DataFrame"
+
+
+def read_events(root, env_ids=None, methods=None):
+    """The Data of the run folders under root, one run a (task, method, seed): the one that got furthest; only of
+    `env_ids` and `methods` when given."""
+    import pandas as pd
+
     found = {}
     for run_dir in run_dirs(root):
         parts = run_dir.name.split("__")
@@ -132,15 +177,117 @@ def load_runs(root, env_ids=None, methods=None):
             continue
         if env_ids and task_id(parts[0]) not in env_ids or methods and parts[1] not in methods:
             continue
-        scalars = read_scalars(run_dir)
+        scalars = read_scalars(run_dir, wall_time=True)
         key = (task_id(parts[0]), parts[1], int(parts[2]))
         if key not in found or last_step(scalars) > found[key][0]:
-            found[key] = (last_step(scalars), scalars, status_of(run_dir))
+            found[key] = (last_step(scalars), run_dir.name, scalars, status_of(run_dir))
+    runs, episodes, iterations = [], [], []
+    for (task, method, seed), (_, name, scalars, status) in sorted(found.items()):
+        ids = {"run": name, "task": task, "method": method, "seed": seed}
+        runs.append({**ids, **{k: status.get(k) for k in ("total_timesteps", "stop_after")},
+                     "state": status.get("state", "")})
+        returns, lengths = (scalars.get(tag, []) for tag in EPISODE_TAGS)
+        if [p[0] for p in lengths] != [p[0] for p in returns]:  # logged in pairs by every script
+            print(f"[plot] {name}: episodic lengths do not pair with its returns; not kept", file=sys.stderr)
+            lengths = [(step, np.nan) for step, *_ in returns]
+        order = sorted(range(len(returns)), key=lambda i: returns[i][0])  # by step; stable: as logged within one
+        episodes += [(*ids.values(), returns[i][0], returns[i][1], lengths[i][1]) for i in order]
+        points = pd.DataFrame([(tag, step, value, wall) for tag, points in scalars.items() if tag not in EPISODE_TAGS
+                               for step, value, wall in points], columns=["tag", "step", "value", "wall_time"])
+        if len(points):
+            wide = points.pivot_table(index="step", columns="tag", values="value", aggfunc="last", dropna=False)
+            wide.insert(0, "wall_time", points.groupby("step")["wall_time"].min())  # the iteration's first scalar
+            iterations.append(wide.reset_index().assign(**ids))
+    episodes = pd.DataFrame(episodes, columns=["run", "task", "method", "seed", "step", "return", "length"])
+    fixed = ["run", "task", "method", "seed", "step", "wall_time"]
+    iterations = pd.concat(iterations) if iterations else pd.DataFrame(columns=fixed)
+    iterations = iterations[fixed + sorted(c for c in iterations.columns if c not in fixed)]
+    return Data(runs, episodes, iterations.reset_index(drop=True))
+
+
+def encode(data):
+    """{file name: bytes} of the data's tables: gzip CSV with fixed float formats, the same bytes every time."""
+    import gzip
+
+    def csv_bytes(frame):
+        text = frame.copy()
+        for column in frame.columns[frame.dtypes.map(lambda d: d.kind == "f")]:
+            fmt = FORMATS.get(column, FLOAT_FORMAT)
+            text[column] = [fmt % v if np.isfinite(v) else "" for v in frame[column]]
+        return gzip.compress(text.to_csv(index=False, lineterminator="\n").encode(), mtime=0)
+
+    return dict(zip(DATA_FILES, map(csv_bytes, (data.episodes, data.iterations))))
+
+
+def decode(files, runs):
+    """The Data of encode's files and the runs' dicts."""
+    import gzip
+    import io
+
+    import pandas as pd
+
+    def frame(blob):
+        table = pd.read_csv(io.BytesIO(gzip.decompress(blob)), float_precision="round_trip",
+                            dtype={"run": str, "task": str, "method": str})
+        for column in ("return", "length", *table.columns[6:]):  # every value a float, whichever columns are empty
+            if column in table:
+                table[column] = table[column].astype(float)
+        return table
+
+    return Data(runs, *(frame(files[name]) for name in DATA_FILES))
+
+
+def read_data(folder, env_ids=None, methods=None):
+    """The Data a plot.py output folder holds (its DATA_FILES and runs.csv), of `env_ids` and `methods` when given;
+    or a one-line exit naming what is missing."""
+    folder = Path(folder)
+    try:
+        files = {name: (folder / name).read_bytes() for name in DATA_FILES}
+        with open(folder / "runs.csv", newline="") as f:
+            rows = list(csv.DictReader(f))
+        if rows and set(RUN_COLUMNS) - set(rows[0]):
+            raise ValueError(f"runs.csv lacks {', '.join(sorted(set(RUN_COLUMNS) - set(rows[0])))}")
+    except (OSError, ValueError) as e:
+        sys.exit(f"error: no data in {folder} ({e}); plot.py RUNS --out {folder} writes it from the event files")
+    number = {"seed": int, "total_timesteps": int, "stop_after": int}
+    runs = [{k: number[k](r[k]) if k in number and r[k] else None if k in number else r[k] for k in RUN_COLUMNS}
+            for r in rows]
+    data = decode(files, runs)
+    keep = [r for r in runs if not (env_ids and r["task"] not in env_ids or methods and r["method"] not in methods)]
+    names = {r["run"] for r in keep}
+    return Data(keep, *(t[t["run"].isin(names)].reset_index(drop=True) for t in (data.episodes, data.iterations)))
+
+
+def load(source, from_data=False, env_ids=None, methods=None):
+    """The Data of a folder of runs (or, from_data, of a plot.py output folder), as its files hold it: the values
+    every output is computed from are those a rebuild from the files reads."""
+    data = read_data(source, env_ids, methods) if from_data else read_events(source, env_ids, methods)
+    return decode(encode(data), data.runs)
+
+
+def runs_of(data):
+    """{(task, method): {seed: scalars}}, scalars {tag: [(step, value), ...]} as logged, and {(task, method, seed):
+    (the step the run reached, the schedule's total or None, state or "")}."""
+    tables = {name: dict(tuple(table.groupby("run", sort=False))) for name, table in
+              (("episodes", data.episodes), ("iterations", data.iterations))}
     runs, progress = defaultdict(dict), {}
-    for (task, method, seed), (last, scalars, status) in sorted(found.items()):
-        runs[task, method][seed] = scalars
-        progress[task, method, seed] = (last, status.get("total_timesteps"), status.get("state", ""))
+    for r in data.runs:
+        scalars = {}
+        for name, columns in (("episodes", {c: t for t, c in EPISODE_TAGS.items()}),
+                              ("iterations", {c: c for c in data.iterations.columns[6:]})):
+            table = tables[name].get(r["run"])
+            for column, tag in columns.items() if table is not None else ():
+                kept = table[table[column].notna()]
+                if len(kept):
+                    scalars[tag] = list(zip(kept["step"].astype(int).tolist(), kept[column].tolist()))
+        runs[r["task"], r["method"]][r["seed"]] = scalars
+        progress[r["task"], r["method"], r["seed"]] = (last_step(scalars), r["total_timesteps"], r["state"] or "")
     return runs, progress
+
+
+def write_data(data, out):
+    for name, blob in encode(data).items():
+        (out / name).write_bytes(blob)
 
 
 def status_of(run_dir):
@@ -167,6 +314,7 @@ def stopped_note(progress, task, method):
            f"{'M' if total >= 1e6 else 'k'} steps"
 
 
+NO_WINDOW = "no seed logged an episode in its last tenth"
 STOPPED = ("'X of Y steps': runs stopped at step X of their schedule's Y (--stop-after, or interrupted), not finished "
            "runs of X steps")
 
@@ -194,7 +342,21 @@ def method_order(runs):
     return sorted({m for _, m in runs}, key=key)
 
 
+def window_return(scalars, end=None):
+    """(mean, count) of a run's logged episodic returns over the last tenth of its steps, (0.9 X, X], X `end` or the
+    step the run reached (its last logged step, `last_step`); (nan, 0) when no episode ended there."""
+    end = last_step(scalars) if end is None else end
+    window = [v for x, v in scalars.get("charts/episodic_return", []) if 0.9 * end < x <= end]
+    return (float(np.mean(window)), len(window)) if window else (np.nan, 0)
+
+
+def headline_return(scalars):
+    """The statistic of the table, comparisons, coefficients and aggregates (see WINDOW)."""
+    return window_return(scalars)[0]
+
+
 def final_return(scalars):
+    """The mean of a run's last LAST_EPISODES logged episodic returns (see FINAL)."""
     returns = [v for _, v in scalars.get("charts/episodic_return", [])]
     return float(np.mean(returns[-LAST_EPISODES:])) if returns else np.nan
 
@@ -285,28 +447,35 @@ def plot_curves(runs, tag, ylabel, path, smooth, progress=None):
     plt.close(fig)
 
 
-def final_table(runs):
-    """[(task, method, n, mean, std)] of the final returns; std over seeds with ddof=1 (0 for one seed)."""
+def table_rows(runs):
+    """[(task, method, n, mean, std, final n, final mean, final std)] of each (task, method) that logged an episode:
+    the headline return (n: the seeds with an episode in their last tenth; 0, mean and std nan, if none had) and the
+    final return; std over seeds with ddof=1 (0 for one seed)."""
     rows = []
     for (task, method), seeds in sorted(runs.items()):
-        mean, std, n = mean_std([final_return(s) for s in seeds.values()])
-        if n:
-            rows.append((task, method, n, mean, std))
+        final_mean, final_std, final_n = mean_std([final_return(s) for s in seeds.values()])
+        if final_n:
+            mean, std, n = mean_std([headline_return(s) for s in seeds.values()])
+            rows.append((task, method, n, mean, std, final_n, final_mean, final_std))
     return rows
 
 
-def write_runs(runs, progress, out):
-    """runs.csv: one line per run, what the table is made of; last_step is the step the run reached."""
+def write_runs(runs, data, out):
+    """runs.csv: one line per run, what the table is made of, and the runs' part of the data (RUN_COLUMNS);
+    last_step is X, the step the run reached; window_episodes the episodes in its last tenth."""
+    def cell(v):
+        return "" if v is None else v
+
     with open(out / "runs.csv", "w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow(["task", "method", "seed", "final_return", "final_entropy", "episodes", "last_step",
-                         "total_timesteps", "state"])
-        for (task, method), seeds in sorted(runs.items()):
-            for seed, scalars in sorted(seeds.items()):
-                _, total, state = progress.get((task, method, seed), (None, None, ""))
-                writer.writerow([task, method, seed, f"{final_return(scalars):.4f}", f"{final_entropy(scalars):.4f}",
-                                 len(scalars.get("charts/episodic_return", [])), last_step(scalars), total or "",
-                                 state])
+        writer.writerow(RUN_COLUMNS + ["window_return", "window_episodes", "final_return", "final_entropy",
+                                       "episodes", "last_step"])
+        for r in data.runs:
+            scalars = runs[r["task"], r["method"]][r["seed"]]
+            window, count = window_return(scalars)
+            writer.writerow([cell(r[k]) for k in RUN_COLUMNS] + [
+                f"{window:.4f}", count, f"{final_return(scalars):.4f}", f"{final_entropy(scalars):.4f}",
+                len(scalars.get("charts/episodic_return", [])), last_step(scalars)])
 
 
 def mean_cell(mean, std, n, digits=2, note=""):
@@ -338,8 +507,10 @@ def read_reference(path):
 def write_table(rows, methods, out, progress=None, reference=None):
     tasks = sorted({r[0] for r in rows})
     notes = {(r[0], r[1]): stopped_note(progress or {}, r[0], r[1]) for r in rows}
-    cell = {(r[0], r[1]): mean_cell(r[3], r[4], r[2], note=notes[r[0], r[1]]) for r in rows}
-    caption = FINAL + (f"; {STOPPED}" if any(notes.values()) else "")
+    cell = {(r[0], r[1]): mean_cell(r[3], r[4], r[2], note=notes[r[0], r[1]]) if r[2] else
+            f"– ({NO_WINDOW}{'; ' * bool(notes[r[0], r[1]])}{notes[r[0], r[1]]})" for r in rows}
+    caption = (f"{WINDOW}; table.csv and runs.csv also give the {FINAL}"
+               + (f"; {STOPPED}" if any(notes.values()) else ""))
     columns = [(m, m, lambda t, m=m: cell.get((t, m), "–")) for m in methods]
     for m, label, published in reference or []:  # after the method's own column and its earlier references, or last
         at = max((i + 1 for i, (method, _, _) in enumerate(columns) if method == m), default=len(columns))
@@ -353,9 +524,11 @@ def write_table(rows, methods, out, progress=None, reference=None):
     (out / "table.md").write_text("\n".join(lines) + "\n")
     with open(out / "table.csv", "w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow(["task", "method", "seeds", "final_return_mean", "final_return_std", "stopped_early"])
-        writer.writerows([(t, m, n, f"{mean:.4f}", f"{std:.4f}" if n > 1 else "", notes[t, m])
-                          for t, m, n, mean, std in rows])
+        writer.writerow(["task", "method", "seeds", "window_return_mean", "window_return_std", "final_seeds",
+                         "final_return_mean", "final_return_std", "stopped_early"])
+        writer.writerows([(t, m, n, f"{mean:.4f}" if n else "", f"{std:.4f}" if n > 1 else "", final_n,
+                           f"{final_mean:.4f}", f"{final_std:.4f}" if final_n > 1 else "", notes[t, m])
+                          for t, m, n, mean, std, final_n, final_mean, final_std in rows])
     return "\n".join(lines)
 
 
@@ -379,15 +552,15 @@ def permutation_p(a, b, most=20000, seed=0):
 
 
 def comparison_rows(runs, baseline="ppo"):
-    """[(task, method, n, baseline's n, difference of mean final returns, pairs above, pairs, p)] of every other method
-    against `baseline` on each task both ran: `pairs above` counts the (seed, baseline seed) pairs in which the method's
-    final return is the higher (ties count a half), and p is `permutation_p`'s."""
+    """[(task, method, n, baseline's n, difference of mean returns, pairs above, pairs, p)] of every other method
+    against `baseline` on each task both ran, by the headline return (the table's): `pairs above` counts the (seed,
+    baseline seed) pairs in which the method's return is the higher (ties count a half), and p is `permutation_p`'s."""
     rows = []
     for (task, method), seeds in sorted(runs.items()):
         if method == baseline or (task, baseline) not in runs:
             continue
-        a = np.array([v for v in map(final_return, seeds.values()) if np.isfinite(v)])
-        b = np.array([v for v in map(final_return, runs[task, baseline].values()) if np.isfinite(v)])
+        a = np.array([v for v in map(headline_return, seeds.values()) if np.isfinite(v)])
+        b = np.array([v for v in map(headline_return, runs[task, baseline].values()) if np.isfinite(v)])
         if len(a) and len(b):
             above = float(sum((x > y) + 0.5 * (x == y) for x in a for y in b))
             rows.append((task, method, len(a), len(b), a.mean() - b.mean(), above, len(a) * len(b),
@@ -397,7 +570,8 @@ def comparison_rows(runs, baseline="ppo"):
 
 def write_comparisons(rows, out, progress=None, baseline="ppo", name="comparisons"):
     notes = {(r[0], r[1]): stopped_note(progress or {}, r[0], r[1]) for r in rows}
-    lines = [f"_each method against {baseline} on each task, by final return (the table's): the difference of the means, "
+    lines = [f"_each method against {baseline} on each task, by the table's {RUN_WINDOW}: the difference "
+             "of the means, "
              f"the share of (seed, {baseline} seed) pairs in which the method is the higher (ties a half), and the "
              "two-sided permutation p-value of the difference (exact over every split of the pooled seeds: with 3 "
              "seeds against 3 no split of 20 can give less than 0.1, so no difference can reach 0.05)"
@@ -424,12 +598,10 @@ def at_steps_rows(runs, steps):
         for step in steps:
             means, counts = [], []
             for scalars in seeds.values():
-                if last_step(scalars) < step:
-                    continue
-                window = [v for x, v in scalars.get("charts/episodic_return", []) if 0.9 * step < x <= step]
-                if window:
-                    means.append(float(np.mean(window)))
-                    counts.append(len(window))
+                mean, count = window_return(scalars, step)
+                if last_step(scalars) >= step and count:
+                    means.append(mean)
+                    counts.append(count)
             if means:
                 mean, std, n = mean_std(means)
                 rows.append((task, method, step, n, mean, std, min(counts)))
@@ -462,7 +634,7 @@ def coefficient_rows(runs):
             continue
         for method in sorted(methods, key=lambda m: coefficient(m)[1]):
             seeds = runs[task, method].values()
-            ret_mean, ret_std, n = mean_std([final_return(s) for s in seeds])
+            ret_mean, ret_std, n = mean_std([headline_return(s) for s in seeds])
             ent_mean, ent_std, _ = mean_std([final_entropy(s) for s in seeds])
             rows.append((family, task, method, coefficient(method)[1], n, ret_mean, ret_std, ent_mean, ent_std))
     return rows
@@ -472,12 +644,12 @@ def write_coefficients(rows, out, progress=None):
     notes = {(r[1], r[2]): stopped_note(progress or {}, r[1], r[2]) for r in rows}
     with open(out / "coefficients.csv", "w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow(["family", "task", "method", "coefficient", "seeds", "final_return_mean", "final_return_std",
+        writer.writerow(["family", "task", "method", "coefficient", "seeds", "window_return_mean", "window_return_std",
                          "final_entropy_mean", "final_entropy_std", "stopped_early"])
         writer.writerows([(*r[:5], *(f"{v:.4f}" for v in r[5:]), notes[r[1], r[2]]) for r in rows])
-    lines = [f"_{FINAL}; final entropy: the mean of the last {LAST_EPISODES} logged `losses/entropy` values of "
+    lines = [f"_{WINDOW}; final entropy: the mean of the last {LAST_EPISODES} logged `losses/entropy` values of "
              f"each run, mean ± std over seeds{f'; {STOPPED}' if any(notes.values()) else ''}_", "",
-             "| task | method | coefficient | final return | final entropy |", "|---|---|---|---|---|"]
+             "| task | method | coefficient | return | final entropy |", "|---|---|---|---|---|"]
     lines += [f"| {task} | {method} | {value:g} | {mean_cell(rm, rs, n, note=notes[task, method])} | "
               f"{mean_cell(em, es, n, 3, notes[task, method])} |" for _, task, method, value, n, rm, rs, em, es in rows]
     (out / "coefficients.md").write_text("\n".join(lines) + "\n")
@@ -495,7 +667,7 @@ def plot_coefficients(runs, rows, path, progress=None):
     for (family, task), (ret_ax, ent_ax) in zip(panels, axes):
         mine = [r for r in rows if (r[0], r[1]) == (family, task)]
         values = np.array([r[3] for r in mine])
-        for ax, mean_at, std_at, ylabel, final in ((ret_ax, 5, 6, "final return", final_return),
+        for ax, mean_at, std_at, ylabel, final in ((ret_ax, 5, 6, "return over the last tenth", headline_return),
                                                    (ent_ax, 7, 8, "final policy entropy", final_entropy)):
             ax.plot(values, [r[mean_at] for r in mine], color="0.5", lw=1, zorder=1)
             for r in mine:
@@ -527,26 +699,33 @@ def plot_coefficients(runs, rows, path, progress=None):
 
 
 def normalized_scores(runs, methods):
-    """{method: (runs x tasks) array} of normalized final returns, the tasks every method ran, each method's
-    run count cut to its smallest over those tasks; and a sentence saying how they were normalized."""
-    tasks = sorted(t for t in {t for t, _ in runs} if all((t, m) in runs for m in methods))
-    finals = {(t, m): np.array([final_return(s) for _, s in sorted(runs[t, m].items())])
-              for t in tasks for m in methods}
+    """{method: (runs x tasks) array} of normalized headline returns, the tasks every method ran and every run of
+    which has a return, each method's run count cut to its smallest over those tasks; and a sentence saying how they
+    were normalized."""
+    ran = sorted(t for t in {t for t, _ in runs} if all((t, m) in runs for m in methods))
+    returns = {(t, m): np.array([headline_return(s) for _, s in sorted(runs[t, m].items())])
+               for t in ran for m in methods}
+    tasks = [t for t in ran if all(np.isfinite(returns[t, m]).all() for m in methods)]
+    if left := sorted(set(ran) - set(tasks)):
+        print(f"[plot] aggregates leave out {', '.join(left)}: a run there logged no episode in its last tenth",
+              file=sys.stderr)
+    if not tasks:
+        return {}, tasks, ""
     scores = {}
     for t in tasks:
         if t.startswith("dm_control/"):  # DeepMind Control returns lie in [0, 1000]
             low, high = 0.0, 1000.0
         else:  # min-max over every run of every method in the table
-            pooled = np.concatenate([finals[t, m] for m in methods])
+            pooled = np.concatenate([returns[t, m] for m in methods])
             low, high = pooled.min(), pooled.max()
         for m in methods:
-            scores[t, m] = (finals[t, m] - low) / (high - low if high > low else 1.0)
+            scores[t, m] = (returns[t, m] - low) / (high - low if high > low else 1.0)
     matrices = {}
     for m in methods:
         n = min(len(scores[t, m]) for t in tasks)
         matrices[m] = np.stack([scores[t, m][:n] for t in tasks], axis=1)
-    how = ("normalized scores: DeepMind Control returns / 1000; other tasks min-max normalized against every run of "
-           f"the methods in the table; tasks: {', '.join(tasks)}")
+    how = (f"normalized scores of the table's {RUN_WINDOW}: DeepMind Control returns / 1000; other tasks min-max "
+           f"normalized against every run of the methods in the table; tasks: {', '.join(tasks)}")
     return matrices, tasks, how
 
 
@@ -560,7 +739,7 @@ def aggregates(runs, methods, out, reps, progress=None):
     plt = pyplot()
     matrices, tasks, how = normalized_scores(runs, methods)
     if not tasks:
-        print("[plot] no aggregates: no task was run by every method", file=sys.stderr)
+        print("[plot] no aggregates: no task was run by every method, with a return in every run", file=sys.stderr)
         return None
     # the same intervals on every run of plot.py: rliable 1.2's bootstraps draw their resamples from numpy's global
     # generator (np.random.choice), whatever random_state they are given
@@ -571,7 +750,7 @@ def aggregates(runs, methods, out, reps, progress=None):
     def iqm_and_mean(scores):
         return np.array([metrics.aggregate_iqm(scores), metrics.aggregate_mean(scores)])
 
-    point, interval = rly.get_interval_estimates(matrices, iqm_and_mean, reps=reps, random_state=rng)
+    point, interval = bootstrap(rly, matrices, iqm_and_mean, reps, rng, "IQM and mean", "method")
     rows = [(m, name, point[m][i], interval[m][0][i], interval[m][1][i])
             for m in methods for i, name in enumerate(["IQM", "mean"])]
     rpo = ppo_and_rpo(methods)[1]
@@ -579,8 +758,8 @@ def aggregates(runs, methods, out, reps, progress=None):
     # figure 5: each perturbed distribution over its own base too (rpo_laplace over ppo_laplace)
     pairs.update({f"{p},{b}": (matrices[p], matrices[b]) for b, p in perturbed_pairs(methods) if p != rpo})
     if pairs:
-        p_point, p_interval = rly.get_interval_estimates(pairs, metrics.probability_of_improvement, reps=reps,
-                                                         random_state=rng)
+        p_point, p_interval = bootstrap(rly, pairs, metrics.probability_of_improvement, reps, rng, "P(improvement)",
+                                         "pair")
         rows += [(pair.replace(",", " > "), "P(improvement)", float(p_point[pair]), *p_interval[pair].reshape(2))
                  for pair in pairs]
     with open(out / "aggregates.csv", "w", newline="") as f:
@@ -611,19 +790,35 @@ def aggregates(runs, methods, out, reps, progress=None):
     return "\n".join(lines)
 
 
+def bootstrap(rly, scores, func, reps, rng, what, unit):
+    """rliable's interval estimates of each key of `scores`, one key at a time to show progress (a minute or more at
+    10,000 resamples): the same numbers as one call, which draws the keys' resamples in the same order."""
+    from tqdm import tqdm
+
+    point, interval = {}, {}
+    print(f"[plot] aggregates: {what}, {len(scores)} {unit}s x {reps} bootstrap resamples", file=sys.stderr, flush=True)
+    for key in tqdm(scores, desc=what, unit=unit, disable=None, leave=False):  # a bar on a terminal only
+        one_point, one_interval = rly.get_interval_estimates({key: scores[key]}, func, reps=reps, random_state=rng)
+        point.update(one_point)
+        interval.update(one_interval)
+    return point, interval
+
+
 def is_plot_output(name):
     """Whether a file name is one plot.py writes (with some options), so one it did not write is an earlier run's."""
     if name.startswith("comparisons") and name.endswith((".md", ".csv")):
         return True
-    return name in {"returns.png", "entropy.png", "improvement.png", "runs.csv", "table.md", "table.csv",
+    return name in {*DATA_FILES, "returns.png", "entropy.png", "improvement.png", "runs.csv", "table.md", "table.csv",
                     "at_steps.md", "at_steps.csv", "aggregates.md", "aggregates.csv", "aggregates.png",
                     "coefficients.md", "coefficients.csv", "coefficients.png"}
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("runs", help="the folder of runs (a sweep's --out)")
-    parser.add_argument("--out", default="figures", help="the folder for the figures and tables")
+    parser.add_argument("runs", nargs="?", help="the folder of runs (a sweep's --out)")
+    parser.add_argument("--data", metavar="FOLDER", help="instead of RUNS: the data an earlier plot.py wrote into "
+                        "FOLDER (episodes.csv.gz, iterations.csv.gz, runs.csv), no event files needed")
+    parser.add_argument("--out", default="figures", help="the folder for the figures, tables and data")
     parser.add_argument("--smooth", type=int, default=1, help="running mean over this many points of each run")
     parser.add_argument("--reps", type=int, default=10000, help="bootstrap resamples of the aggregates")
     parser.add_argument("--env-ids", nargs="+", help="only these tasks (one figure of a folder shared by several)")
@@ -634,21 +829,26 @@ def main(argv=None):
                         help="also tabulate the return at these steps (at_steps.md: each run's mean over the last "
                         "tenth of the steps up to each), to read against a published curve")
     args = parser.parse_args(argv)
+    if (args.runs is None) == (args.data is None):
+        parser.error("give either RUNS (a folder of runs) or --data FOLDER (a plot.py output's data), not both")
     if any(x <= 0 for x in args.at):
         parser.error(f"--at takes steps above 0 (got {' '.join(f'{x:g}' for x in args.at)})")
     reference = read_reference(args.reference) if args.reference else None
-    runs, progress = load_runs(args.runs, args.env_ids, args.methods)
+    data = load(args.data or args.runs, args.data is not None, args.env_ids, args.methods)
+    runs, progress = runs_of(data)
     if not runs:
-        sys.exit(f"error: no runs (TensorBoard event files) under {args.runs}"
-                 + (" of the --env-ids and --methods given" if args.env_ids or args.methods else ""))
+        sys.exit(f"error: no runs ({'in the data of' if args.data else 'TensorBoard event files under'} "
+                 f"{args.data or args.runs})" + (" of the --env-ids and --methods given" if args.env_ids or args.methods
+                                                 else ""))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     before = {p.name: p.stat().st_mtime_ns for p in out.iterdir()}  # to say what this run wrote, not what was there
     methods = method_order(runs)
     plot_curves(runs, "charts/episodic_return", "episodic return", out / "returns.png", args.smooth, progress)
     plot_curves(runs, "losses/entropy", "policy entropy", out / "entropy.png", args.smooth, progress)
-    print(write_table(final_table(runs), methods, out, progress, reference))
-    write_runs(runs, progress, out)
+    write_data(data, out)
+    print(write_table(table_rows(runs), methods, out, progress, reference))
+    write_runs(runs, data, out)
     rows = coefficient_rows(runs)
     if rows:
         print()

@@ -1,6 +1,11 @@
-"""benchmarks/plot.py on tiny real runs: figures, the Table-3 table (checked against the event files), aggregates."""
+"""benchmarks/plot.py on tiny real runs: figures, the Table-3 table (checked against the event files), aggregates;
+on synthetic event files: the per-run data it exports, and every table rebuilt from that data alone."""
 
 import csv
+import gzip
+import io
+import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -12,6 +17,12 @@ from conftest import ROOT, read_scalars, run_dirs, run_sweep
 
 pytest.importorskip("matplotlib")
 pytest.importorskip("rliable")
+
+
+def window_by_hand(scalars):
+    """A run's mean episodic return over (0.9 X, X], X its last logged step of any tag, from its event files."""
+    end = max(points[-1][0] for points in scalars.values())
+    return np.mean([v for x, v in scalars["charts/episodic_return"] if 0.9 * end < x <= end])
 
 
 def test_plot_figures_table_and_aggregates(tmp_path):
@@ -39,21 +50,27 @@ def test_plot_figures_table_and_aggregates(tmp_path):
     for png in ("returns.png", "entropy.png", "aggregates.png", "improvement.png"):
         assert (figures / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and (figures / png).stat().st_size > 5000
 
-    # the table's numbers are those of the event files: the mean of each run's last 10 episodes
-    finals = {}
+    # the table's numbers are those of the event files: the mean of each run's episodes over the last tenth of its
+    # steps, and (a column of table.csv) of its last 10 episodes
+    finals, last10 = {}, {}
     for run_dir in run_dirs(runs):
         env, method, seed, _ = run_dir.name.split("__")
-        returns = [v for _, v in read_scalars(run_dir)["charts/episodic_return"]]
-        finals.setdefault((env.replace("dm_control-", "dm_control/"), method), []).append(np.mean(returns[-10:]))
+        scalars = read_scalars(run_dir)
+        returns = [v for _, v in scalars["charts/episodic_return"]]
+        key = (env.replace("dm_control-", "dm_control/"), method)
+        finals.setdefault(key, []).append(window_by_hand(scalars))
+        last10.setdefault(key, []).append(np.mean(returns[-10:]))
     with open(figures / "table.csv") as f:
         table = list(csv.DictReader(f))
     assert len(table) == 4
     for row in table:
-        expected = finals[row["task"], row["method"]]
+        expected, final = finals[row["task"], row["method"]], last10[row["task"], row["method"]]
         assert int(row["seeds"]) == 2
-        assert float(row["final_return_mean"]) == pytest.approx(np.mean(expected), abs=1e-3)
-        assert float(row["final_return_std"]) == pytest.approx(np.std(expected, ddof=1), abs=1e-3)
-    assert "mean of the last 10 logged episodic returns" in (figures / "table.md").read_text()
+        assert float(row["window_return_mean"]) == pytest.approx(np.mean(expected), abs=1e-3)
+        assert float(row["window_return_std"]) == pytest.approx(np.std(expected, ddof=1), abs=1e-3)
+        assert float(row["final_return_mean"]) == pytest.approx(np.mean(final), abs=1e-3)
+    assert (figures / "table.md").read_text().startswith(f"_{plot.WINDOW}; table.csv and runs.csv also give the "
+                                                         f"{plot.FINAL}")
     with open(figures / "runs.csv") as f:
         per_run = list(csv.DictReader(f))
     assert len(per_run) == 8 and {int(r["last_step"]) for r in per_run} == {2048}
@@ -76,7 +93,7 @@ def test_plot_figures_table_and_aggregates(tmp_path):
     # one figure of a shared folder: --env-ids and --methods keep only theirs
     from benchmarks import plot
 
-    only, progress = plot.load_runs(runs, env_ids=["dm_control/pendulum-swingup-v0"], methods=["rpo"])
+    only, progress = plot.runs_of(plot.load(runs, env_ids=["dm_control/pendulum-swingup-v0"], methods=["rpo"]))
     assert list(only) == [("dm_control/pendulum-swingup-v0", "rpo")] and sorted(only[list(only)[0]]) == [1, 2]
     assert {k[:2] for k in progress} == set(only)
 
@@ -178,7 +195,8 @@ def test_aggregates_intervals_are_the_same_on_every_run(tmp_path):
 
 def test_an_alpha_sweep_gets_its_figure_of_final_values_against_alpha(tmp_path):
     """The ablation's figure from tiny real runs, with no hand editing: coefficients.csv holds each alpha's final
-    return and final entropy (checked against the event files), coefficients.png plots them on a log axis."""
+    return (the table's, over the last tenth) and final entropy (checked against the event files), coefficients.png
+    plots them on a log axis."""
     runs = tmp_path / "runs"
     sweep = run_sweep("--methods", "ppo", "rpo_alpha0.5", "rpo_alpha0.01", "--env-ids", "Pendulum-v1", "--seeds", "2",
                       "--total-timesteps", "2048", "--out", str(runs), "--", "--num-steps", "512",
@@ -193,17 +211,16 @@ def test_an_alpha_sweep_gets_its_figure_of_final_values_against_alpha(tmp_path):
     finals = {}
     for run_dir in run_dirs(runs):
         scalars = read_scalars(run_dir)
-        returns = [v for _, v in scalars["charts/episodic_return"]]
         entropies = [v for _, v in scalars["losses/entropy"]]
         assert len(entropies) == 4  # one an iteration
-        finals.setdefault(run_dir.name.split("__")[1], []).append((np.mean(returns[-10:]), np.mean(entropies[-10:])))
+        finals.setdefault(run_dir.name.split("__")[1], []).append((window_by_hand(scalars), np.mean(entropies[-10:])))
     with open(figures / "coefficients.csv") as f:
         rows = list(csv.DictReader(f))
     assert [(r["method"], float(r["coefficient"])) for r in rows] == [("rpo_alpha0.01", 0.01), ("rpo_alpha0.5", 0.5)]
     for row in rows:
         expected = np.array(finals[row["method"]])
         assert row["family"] == "rpo_alpha" and int(row["seeds"]) == 2
-        assert float(row["final_return_mean"]) == pytest.approx(expected[:, 0].mean(), abs=1e-3)
+        assert float(row["window_return_mean"]) == pytest.approx(expected[:, 0].mean(), abs=1e-3)
         assert float(row["final_entropy_mean"]) == pytest.approx(expected[:, 1].mean(), abs=1e-3)
         assert float(row["final_entropy_std"]) == pytest.approx(expected[:, 1].std(ddof=1), abs=1e-3)
     with open(figures / "runs.csv") as f:
@@ -268,7 +285,8 @@ def test_stopped_runs_are_marked_in_the_coefficient_outputs(tmp_path, monkeypatc
     said = texts["coefficients.png"]
     assert said.count("1.0k of 8k steps") == 2 + 2 and "rpo (2) |" in said and plot.STOPPED in said, said
     plot.write_coefficients(rows, tmp_path, {k: (v[0], v[1], "finished") for k, v in progress.items()})
-    assert "steps" not in (tmp_path / "coefficients.md").read_text()  # finished runs: no note
+    said = (tmp_path / "coefficients.md").read_text()  # finished runs: no note (the caption says what X is)
+    assert "of 8k steps" not in said and plot.STOPPED not in said
 
 
 def test_stopped_note_is_the_least_step_of_the_largest_schedule():
@@ -293,7 +311,7 @@ def test_a_reference_stands_beside_its_method_and_bad_files_exit_in_one_line(tmp
                     "T-v0,ppo,2,0.5,10,8000000,Pub\nT-v0,sac,9,1,5,1000000,Other\nT-v0,ppo,3,1,3,1000000,Other\n")
     runs, progress = synthetic(["ppo", "rpo"], stopped=set())
     runs[("U-v0", "ppo")] = runs[("T-v0", "ppo")]
-    md = plot.write_table(plot.final_table(runs), plot.method_order(runs), tmp_path, progress,
+    md = plot.write_table(plot.table_rows(runs), plot.method_order(runs), tmp_path, progress,
                           plot.read_reference(path))
     header, _, t_row, u_row = md.splitlines()[2:]
     assert header == "| task | ppo | ppo: Pub, 8.0M | ppo: Other, 1.0M | rpo | sac: Other, 1.0M |"
@@ -318,9 +336,19 @@ def test_comparisons_against_ppo_are_an_exact_permutation_test(tmp_path, monkeyp
     file of its own (md and csv, named and headed by its base) beside comparisons.md's against ppo."""
     from benchmarks import plot
 
+    def data_of(finals):  # one episode a run, at its last step
+        import pandas as pd
+
+        runs = [{"run": f"T-v0__{m}__{s}__0", "task": "T-v0", "method": m, "seed": s, "total_timesteps": None,
+                 "stop_after": None, "state": "finished"}
+                for m, values in finals.items() for s in range(1, len(values) + 1)]
+        episodes = pd.DataFrame([(r["run"], "T-v0", r["method"], r["seed"], 1000, float(v), 1.0)
+                                 for r, v in zip(runs, [v for values in finals.values() for v in values])],
+                                columns=["run", "task", "method", "seed", "step", "return", "length"])
+        return plot.Data(runs, episodes, pd.DataFrame(columns=["run", "task", "method", "seed", "step", "wall_time"]))
+
     def runs_of(finals):
-        return {("T-v0", m): {s + 1: {"charts/episodic_return": [(0, v)]} for s, v in enumerate(values)}
-                for m, values in finals.items()}
+        return plot.runs_of(data_of(finals))[0]
 
     rows = plot.comparison_rows(runs_of({"ppo": [1, 2, 3], "rpo": [4, 5, 6], "same": [1, 2, 3]}))
     assert [(m, d, above, pairs, p) for _, m, _, _, d, above, pairs, p in rows] == [
@@ -336,7 +364,7 @@ def test_comparisons_against_ppo_are_an_exact_permutation_test(tmp_path, monkeyp
     assert "| rpo_batched > ppo_batched | P(improvement) | 1.000 |" in md
     # through main: the batched script's RPO against its PPO, `ppo_batched`, in PPO's and RPO's colours
     def main_on(finals, out):
-        monkeypatch.setattr(plot, "load_runs", lambda *args: (runs_of(finals), {}))
+        monkeypatch.setattr(plot, "load", lambda *args: data_of(finals))
         monkeypatch.setattr(plot, "aggregates", lambda *args: "")
         assert plot.main([str(tmp_path), "--out", str(tmp_path / out)]) == 0
         return sorted(p.name for p in (tmp_path / out).glob("comparisons*"))
@@ -387,3 +415,131 @@ def test_the_return_at_a_step_is_the_mean_over_its_last_tenth_of_the_seeds_that_
     with pytest.raises(SystemExit) as stop:  # a step of 0 has no window: one line before any run is read
         plot.main([str(tmp_path / "no-runs"), "--at", "0"])
     assert stop.value.code == 2
+
+
+def write_run(root, task, method, seed, episodes, iterations, status):
+    """A run folder as the scripts write it, from hand-made numbers: `episodes` [(step, return, length)] and
+    `iterations` [(step, {tag: value})] logged in step order (an iteration's scalars after its episodes) at wall time
+    1.7e9 + step / 100 s, and its status.json."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    folder = root / f"{task.replace('/', '-')}__{method}__{seed}__1700000000"
+    points = [(step, 0, {"charts/episodic_return": r, "charts/episodic_length": n}) for step, r, n in episodes]
+    points += [(step, 1, scalars) for step, scalars in iterations]
+    writer = SummaryWriter(str(folder))
+    for step, _, scalars in sorted(points, key=lambda p: p[:2]):  # stable: episodes of one step in their order
+        for tag, value in scalars.items():
+            writer.add_scalar(tag, value, step, walltime=1.7e9 + step / 100)
+    writer.close()
+    (folder / "status.json").write_text(json.dumps(status))
+    return folder
+
+
+def synthetic_folder(root):
+    """Runs of ppo, rpo and two alphas on T-v0 and a DeepMind Control task, 2 seeds: iterations of 100 steps to 1,000
+    (rpo seed 2 on T-v0 stopped early by --stop-after 550 at 600: status.json as the scripts write it), an episode
+    every 70 steps of returns that are not round in float32 and two episodes ending at each multiple of 350."""
+    rng = np.random.default_rng(0)
+    for t, task in enumerate(["T-v0", "dm_control/cartpole-swingup-v0"]):
+        for m, method in enumerate(["ppo", "rpo", "rpo_alpha0.1", "rpo_alpha1"]):
+            for seed in (1, 2):
+                stopped = (task, method, seed) == ("T-v0", "rpo", 2)
+                end = 600 if stopped else 1000
+                steps = sorted([*range(70, end + 1, 70), *range(350, end + 1, 350)])
+                episodes = [(s, float(rng.normal(100 * m + 10 * seed + s / 10, 7)), 70) for s in steps]
+                iterations = [(s, {"losses/entropy": 1.3 - s / 1000 + 0.1 * m, "losses/approx_kl": float(rng.random()),
+                                   "charts/learning_rate": 3e-4 * (1 - s / 1000), "charts/SPS": 900 + s})
+                              for s in range(100, end + 1, 100)]
+                status = {"state": "stopped_early" if stopped else "finished", "global_step": end,
+                          "total_timesteps": 1000, "stop_after": 550 if stopped else None}
+                write_run(root, task, method, seed, episodes, iterations, status)
+
+
+def test_every_table_is_rebuilt_byte_for_byte_from_the_exported_data_alone(tmp_path):
+    """plot.py on event files writes episodes.csv.gz and iterations.csv.gz (the same bytes on a second export); then
+    plot.py --data on those, with the event files deleted, writes every table, csv and figure byte for byte the same,
+    into another folder and into the data's own. The exported data hold every episode and iteration as logged."""
+    from benchmarks import plot
+
+    runs = tmp_path / "runs"
+    synthetic_folder(runs)
+    reference = tmp_path / "reference.csv"
+    reference.write_text("task,method,mean,std,seeds,steps,source\nT-v0,ppo,100,10,10,8000000,Pub\n")
+    options = ["--reps", "100", "--at", "500", "1000", "--smooth", "2", "--reference", str(reference)]
+    for out in ("a", "b"):
+        assert plot.main([str(runs), "--out", str(tmp_path / out), *options]) == 0
+
+    def contents(folder):
+        return {p.name: p.read_bytes() for p in sorted((tmp_path / folder).iterdir())}
+
+    exported = contents("a")
+    assert {"episodes.csv.gz", "iterations.csv.gz", "runs.csv", "table.md", "table.csv", "comparisons.md",
+            "coefficients.csv", "at_steps.csv", "aggregates.csv", "returns.png", "aggregates.png"} <= set(exported)
+    assert contents("b") == exported  # two exports: the same bytes
+    # as logged: T-v0 ppo seed 1's episodes, the two at step 350 in their order, and every iteration's scalars
+    episodes = pd_read(exported["episodes.csv.gz"])
+    assert list(episodes.columns) == ["run", "task", "method", "seed", "step", "return", "length"]
+    logged = read_scalars(next(d for d in run_dirs(runs) if d.name.startswith("T-v0__ppo__1__")), wall_time=True)
+    mine = episodes[episodes["run"] == "T-v0__ppo__1__1700000000"]
+    assert mine["step"].tolist() == [s for s, *_ in logged["charts/episodic_return"]]
+    assert mine["return"].tolist() == pytest.approx([v for _, v, _ in logged["charts/episodic_return"]], rel=1e-8)
+    iterations = pd_read(exported["iterations.csv.gz"])
+    assert list(iterations.columns) == ["run", "task", "method", "seed", "step", "wall_time", "charts/SPS",
+                                        "charts/learning_rate", "losses/approx_kl", "losses/entropy"]
+    assert len(iterations) == 15 * 10 + 6 and iterations["wall_time"].tolist()[:2] == [1.7e9 + 1, 1.7e9 + 2]
+
+    shutil.rmtree(runs)
+    assert plot.main(["--data", str(tmp_path / "a"), "--out", str(tmp_path / "c"), *options]) == 0
+    assert contents("c") == exported
+    assert plot.main(["--data", str(tmp_path / "a"), "--out", str(tmp_path / "a"), *options]) == 0
+    assert contents("a") == exported
+    # one figure of the folder, from the data: --methods keeps only its runs, and their data
+    assert plot.main(["--data", str(tmp_path / "a"), "--out", str(tmp_path / "d"), "--methods", "ppo", "rpo",
+                      "--reps", "100"]) == 0
+    assert set(pd_read((tmp_path / "d" / "episodes.csv.gz").read_bytes())["method"]) == {"ppo", "rpo"}
+    with pytest.raises(SystemExit, match="no data in"):
+        plot.main(["--data", str(tmp_path / "nothing"), "--out", str(tmp_path / "e")])
+
+
+def pd_read(blob):
+    import pandas as pd
+
+    return pd.read_csv(io.BytesIO(gzip.decompress(blob)))
+
+
+def test_the_headline_return_is_the_mean_over_the_last_tenth_of_the_steps_a_run_reached(tmp_path):
+    """table.md, table.csv, runs.csv and comparisons.md give each run's mean return over (0.9 X, X], X the last step it
+    logged: a finished run's 1,000 (its window (900, 1000]: the episode at 900 out, 1,000 in), and a run stopped by
+    --stop-after 550 at 600 ((540, 600]: 540 out; 560 and 600 in), marked "600 of 1k steps"; table.csv keeps the
+    mean of the last 10 episodes beside it. A window on the schedule's total, of the stopped run's target, or an edge
+    taken the wrong way fails it."""
+    from benchmarks import plot
+
+    runs = tmp_path / "runs"
+    status = {"state": "finished", "global_step": 1000, "total_timesteps": 1000, "stop_after": None}
+    iterations = [(s, {"losses/entropy": 1.0}) for s in range(100, 1001, 100)]
+    ppo = [(100 * k, float(k), 10) for k in range(1, 11)]  # returns 1..10 at 100..1000
+    write_run(runs, "T-v0", "ppo", 1, ppo, iterations, status)
+    write_run(runs, "T-v0", "ppo", 2, [(890, 50.0, 5), (900, 7.0, 5), (950, 4.0, 5), (1000, 6.0, 5)], iterations, status)
+    rpo = [(480, 3.0, 1), (500, 90.0, 1), (540, 11.0, 1), (560, 20.0, 1), (600, 30.0, 1)]
+    write_run(runs, "T-v0", "rpo", 1, rpo, iterations[:6], {**status, "state": "stopped_early", "global_step": 600,
+                                                            "stop_after": 550})
+    write_run(runs, "T-v0", "rpo", 2, [(950, 40.0, 1), (999, 50.0, 1)], iterations, status)
+    out = tmp_path / "out"
+    assert plot.main([str(runs), "--out", str(out), "--reps", "50"]) == 0
+    with open(out / "runs.csv") as f:
+        per_run = {(r["method"], r["seed"]): r for r in csv.DictReader(f)}
+    expected = {("ppo", "1"): (10.0, 1, "1000"), ("ppo", "2"): (5.0, 2, "1000"), ("rpo", "1"): (25.0, 2, "600"),
+                ("rpo", "2"): (45.0, 2, "1000")}
+    assert {k: (float(r["window_return"]), int(r["window_episodes"]), r["last_step"]) for k, r in per_run.items()} \
+        == expected
+    assert (per_run["rpo", "1"]["state"], per_run["rpo", "1"]["stop_after"]) == ("stopped_early", "550")
+    assert float(per_run["ppo", "1"]["final_return"]) == 5.5  # the last 10: all of 1..10
+    with open(out / "table.csv") as f:
+        table = {r["method"]: r for r in csv.DictReader(f)}
+    assert float(table["ppo"]["window_return_mean"]) == 7.5 and float(table["rpo"]["window_return_mean"]) == 35.0
+    assert float(table["rpo"]["window_return_std"]) == pytest.approx(np.std([25, 45], ddof=1), abs=1e-4)
+    assert float(table["ppo"]["final_return_mean"]) == pytest.approx((5.5 + np.mean([50, 7, 4, 6])) / 2)
+    md = (out / "table.md").read_text()
+    assert "| T-v0 | 7.50 ± 3.54 (2) | 35.00 ± 14.14 (2; 600 of 1k steps) |" in md and plot.WINDOW in md
+    assert "| T-v0 | rpo | 2 (2; 600 of 1k steps) | +27.50 | 4/4 |" in (out / "comparisons.md").read_text()

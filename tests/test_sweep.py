@@ -295,7 +295,8 @@ def test_stop_after_runs_a_sweep_in_pieces(tmp_path):
     with open(figures / "runs.csv") as f:
         (row,) = csv.DictReader(f)
     assert (row["last_step"], row["total_timesteps"], row["state"]) == ("512", str(steps), "stopped_early")
-    assert "(1 seed, no interval; 512 of 1.02k steps)" in (figures / "table.md").read_text()
+    # Pendulum's episodes of 200 steps end at 200 and 400: none in the run's last tenth, (460.8, 512]
+    assert "| – (no seed logged an episode in its last tenth; 512 of 1.02k steps) |" in (figures / "table.md").read_text()
     same = run_sweep(*cmd[:-len(TINY)], "--stop-after", "500", *TINY, cwd=tmp_path)
     assert "1 already done (finished, or at --stop-after 500), 0 to run" in same.stdout, same.stdout + same.stderr
     longer = run_sweep(*cmd[:-len(TINY)], "--stop-after", "768", *TINY, cwd=tmp_path)
