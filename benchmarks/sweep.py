@@ -40,6 +40,7 @@ import io
 import json
 import os
 import re
+import shlex
 import signal
 import socket
 import subprocess
@@ -751,7 +752,18 @@ def main(argv=None):
     if stop:
         print(f"[sweep] stopped: {len(todo) - len(results)} jobs not finished; rerun the same command to go on")
         return 130
+    print(f"[sweep] figures and tables: {plot_command(out)}", flush=True)
     return 1 if failed else 0
+
+
+def plot_command(out):
+    """The plot.py command of a sweep's folder, its paths relative to the current directory where they are inside
+    it; the output goes to OUT/figures, beside the runs (it holds no event files: no sweep or plot.py takes it for a
+    run)."""
+    def shown(path):
+        return shlex.quote(str(path.relative_to(Path.cwd()) if path.is_relative_to(Path.cwd()) else path))
+
+    return f"python {shown(ROOT / 'benchmarks' / 'plot.py')} {shown(out)} --out {shown(out / 'figures')}"
 
 
 if __name__ == "__main__":

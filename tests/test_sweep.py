@@ -284,6 +284,9 @@ def test_stop_after_runs_a_sweep_in_pieces(tmp_path):
            "--out", str(out), *TINY]
     first = run_sweep(*cmd[:-len(TINY)], "--stop-after", "500", *TINY, cwd=tmp_path)
     assert first.returncode == 0, first.stdout + first.stderr
+    # the sweep ends with its folder's plot.py command, its paths relative to where the sweep ran
+    assert first.stdout.splitlines()[-1] == "[sweep] figures and tables: python " \
+        f"{ROOT / 'benchmarks' / 'plot.py'} runs --out runs/figures", first.stdout
     marker = markers(out)["Pendulum-v1__ppo__1"]
     assert (marker["state"], marker["global_step"], marker["total_timesteps"], marker["stop_after"]) == (
         "stopped_early", 512, steps, 500)
