@@ -206,14 +206,15 @@ def read_events(root, env_ids=None, methods=None):
 
 
 def encode(data):
-    """{file name: bytes} of the data's tables: gzip CSV with fixed float formats, the same bytes every time."""
+    """{file name: bytes} of the data's tables: gzip CSV with fixed float formats, the same bytes every time; a tag
+    no run kept has no column (as in the events of those runs alone)."""
     import gzip
 
     def csv_bytes(frame):
-        text = frame.copy()
-        for column in frame.columns[frame.dtypes.map(lambda d: d.kind == "f")]:
+        text = frame.drop(columns=[c for c in frame.columns[6:] if frame[c].isna().all()])
+        for column in text.columns[text.dtypes.map(lambda d: d.kind == "f")]:
             fmt = FORMATS.get(column, FLOAT_FORMAT)
-            text[column] = [fmt % v if np.isfinite(v) else "" for v in frame[column]]
+            text[column] = [fmt % v if np.isfinite(v) else "" for v in text[column]]
         return gzip.compress(text.to_csv(index=False, lineterminator="\n").encode(), mtime=0)
 
     return dict(zip(DATA_FILES, map(csv_bytes, (data.episodes, data.iterations))))
@@ -259,10 +260,11 @@ def read_data(folder, env_ids=None, methods=None):
 
 
 def load(source, from_data=False, env_ids=None, methods=None):
-    """The Data of a folder of runs (or, from_data, of a plot.py output folder), as its files hold it: the values
-    every output is computed from are those a rebuild from the files reads."""
+    """The Data of a folder of runs (or, from_data, of a plot.py output folder) as its files hold it, and the files
+    ({name: bytes}): the values every output is computed from are those a rebuild from the files reads."""
     data = read_data(source, env_ids, methods) if from_data else read_events(source, env_ids, methods)
-    return decode(encode(data), data.runs)
+    files = encode(data)
+    return decode(files, data.runs), files
 
 
 def runs_of(data):
@@ -283,11 +285,6 @@ def runs_of(data):
         runs[r["task"], r["method"]][r["seed"]] = scalars
         progress[r["task"], r["method"], r["seed"]] = (last_step(scalars), r["total_timesteps"], r["state"] or "")
     return runs, progress
-
-
-def write_data(data, out):
-    for name, blob in encode(data).items():
-        (out / name).write_bytes(blob)
 
 
 def status_of(run_dir):
@@ -834,7 +831,7 @@ def main(argv=None):
     if any(x <= 0 for x in args.at):
         parser.error(f"--at takes steps above 0 (got {' '.join(f'{x:g}' for x in args.at)})")
     reference = read_reference(args.reference) if args.reference else None
-    data = load(args.data or args.runs, args.data is not None, args.env_ids, args.methods)
+    data, files = load(args.data or args.runs, args.data is not None, args.env_ids, args.methods)
     runs, progress = runs_of(data)
     if not runs:
         sys.exit(f"error: no runs ({'in the data of' if args.data else 'TensorBoard event files under'} "
@@ -846,7 +843,8 @@ def main(argv=None):
     methods = method_order(runs)
     plot_curves(runs, "charts/episodic_return", "episodic return", out / "returns.png", args.smooth, progress)
     plot_curves(runs, "losses/entropy", "policy entropy", out / "entropy.png", args.smooth, progress)
-    write_data(data, out)
+    for name, blob in files.items():
+        (out / name).write_bytes(blob)
     print(write_table(table_rows(runs), methods, out, progress, reference))
     write_runs(runs, data, out)
     rows = coefficient_rows(runs)

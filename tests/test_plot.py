@@ -93,7 +93,7 @@ def test_plot_figures_table_and_aggregates(tmp_path):
     # one figure of a shared folder: --env-ids and --methods keep only theirs
     from benchmarks import plot
 
-    only, progress = plot.runs_of(plot.load(runs, env_ids=["dm_control/pendulum-swingup-v0"], methods=["rpo"]))
+    only, progress = plot.runs_of(plot.load(runs, env_ids=["dm_control/pendulum-swingup-v0"], methods=["rpo"])[0])
     assert list(only) == [("dm_control/pendulum-swingup-v0", "rpo")] and sorted(only[list(only)[0]]) == [1, 2]
     assert {k[:2] for k in progress} == set(only)
 
@@ -364,7 +364,7 @@ def test_comparisons_against_ppo_are_an_exact_permutation_test(tmp_path, monkeyp
     assert "| rpo_batched > ppo_batched | P(improvement) | 1.000 |" in md
     # through main: the batched script's RPO against its PPO, `ppo_batched`, in PPO's and RPO's colours
     def main_on(finals, out):
-        monkeypatch.setattr(plot, "load", lambda *args: data_of(finals))
+        monkeypatch.setattr(plot, "load", lambda *args: (data_of(finals), plot.encode(data_of(finals))))
         monkeypatch.setattr(plot, "aggregates", lambda *args: "")
         assert plot.main([str(tmp_path), "--out", str(tmp_path / out)]) == 0
         return sorted(p.name for p in (tmp_path / out).glob("comparisons*"))
@@ -438,7 +438,8 @@ def write_run(root, task, method, seed, episodes, iterations, status):
 def synthetic_folder(root):
     """Runs of ppo, rpo and two alphas on T-v0 and a DeepMind Control task, 2 seeds: iterations of 100 steps to 1,000
     (rpo seed 2 on T-v0 stopped early by --stop-after 550 at 600: status.json as the scripts write it), an episode
-    every 70 steps of returns that are not round in float32 and two episodes ending at each multiple of 350."""
+    every 70 steps of returns that are not round in float32 and two episodes ending at each multiple of 350; the
+    alphas' runs log a tag the others do not."""
     rng = np.random.default_rng(0)
     for t, task in enumerate(["T-v0", "dm_control/cartpole-swingup-v0"]):
         for m, method in enumerate(["ppo", "rpo", "rpo_alpha0.1", "rpo_alpha1"]):
@@ -448,7 +449,8 @@ def synthetic_folder(root):
                 steps = sorted([*range(70, end + 1, 70), *range(350, end + 1, 350)])
                 episodes = [(s, float(rng.normal(100 * m + 10 * seed + s / 10, 7)), 70) for s in steps]
                 iterations = [(s, {"losses/entropy": 1.3 - s / 1000 + 0.1 * m, "losses/approx_kl": float(rng.random()),
-                                   "charts/learning_rate": 3e-4 * (1 - s / 1000), "charts/SPS": 900 + s})
+                                   "charts/learning_rate": 3e-4 * (1 - s / 1000), "charts/SPS": 900 + s,
+                                   **({"charts/rpo_alpha": 0.1 * m} if "alpha" in method else {})})
                               for s in range(100, end + 1, 100)]
                 status = {"state": "stopped_early" if stopped else "finished", "global_step": end,
                           "total_timesteps": 1000, "stop_after": 550 if stopped else None}
@@ -468,6 +470,8 @@ def test_every_table_is_rebuilt_byte_for_byte_from_the_exported_data_alone(tmp_p
     options = ["--reps", "100", "--at", "500", "1000", "--smooth", "2", "--reference", str(reference)]
     for out in ("a", "b"):
         assert plot.main([str(runs), "--out", str(tmp_path / out), *options]) == 0
+    one_figure = ["--methods", "ppo", "rpo", "--env-ids", "T-v0", "--reps", "100"]  # of a folder several share
+    assert plot.main([str(runs), "--out", str(tmp_path / "ppo-rpo"), *one_figure]) == 0
 
     def contents(folder):
         return {p.name: p.read_bytes() for p in sorted((tmp_path / folder).iterdir())}
@@ -485,7 +489,8 @@ def test_every_table_is_rebuilt_byte_for_byte_from_the_exported_data_alone(tmp_p
     assert mine["return"].tolist() == pytest.approx([v for _, v, _ in logged["charts/episodic_return"]], rel=1e-8)
     iterations = pd_read(exported["iterations.csv.gz"])
     assert list(iterations.columns) == ["run", "task", "method", "seed", "step", "wall_time", "charts/SPS",
-                                        "charts/learning_rate", "losses/approx_kl", "losses/entropy"]
+                                        "charts/learning_rate", "charts/rpo_alpha", "losses/approx_kl",
+                                        "losses/entropy"]
     assert len(iterations) == 15 * 10 + 6 and iterations["wall_time"].tolist()[:2] == [1.7e9 + 1, 1.7e9 + 2]
 
     shutil.rmtree(runs)
@@ -493,9 +498,10 @@ def test_every_table_is_rebuilt_byte_for_byte_from_the_exported_data_alone(tmp_p
     assert contents("c") == exported
     assert plot.main(["--data", str(tmp_path / "a"), "--out", str(tmp_path / "a"), *options]) == 0
     assert contents("a") == exported
-    # one figure of the folder, from the data: --methods keeps only its runs, and their data
-    assert plot.main(["--data", str(tmp_path / "a"), "--out", str(tmp_path / "d"), "--methods", "ppo", "rpo",
-                      "--reps", "100"]) == 0
+    # one figure of the folder from the whole folder's data: --methods and --env-ids keep only its runs, and their
+    # data, as from the events (no column of a tag only other runs logged)
+    assert plot.main(["--data", str(tmp_path / "a"), "--out", str(tmp_path / "d"), *one_figure]) == 0
+    assert contents("d") == contents("ppo-rpo") != contents("a")
     assert set(pd_read((tmp_path / "d" / "episodes.csv.gz").read_bytes())["method"]) == {"ppo", "rpo"}
     with pytest.raises(SystemExit, match="no data in"):
         plot.main(["--data", str(tmp_path / "nothing"), "--out", str(tmp_path / "e")])
@@ -520,7 +526,8 @@ def test_the_headline_return_is_the_mean_over_the_last_tenth_of_the_steps_a_run_
     iterations = [(s, {"losses/entropy": 1.0}) for s in range(100, 1001, 100)]
     ppo = [(100 * k, float(k), 10) for k in range(1, 11)]  # returns 1..10 at 100..1000
     write_run(runs, "T-v0", "ppo", 1, ppo, iterations, status)
-    write_run(runs, "T-v0", "ppo", 2, [(890, 50.0, 5), (900, 7.0, 5), (950, 4.0, 5), (1000, 6.0, 5)], iterations, status)
+    write_run(runs, "T-v0", "ppo", 2, [(890, 50.0, 5), (900, 7.0, 5), (950, 4.0, 5), (1000, 6.0, 5)], iterations,
+              status)
     rpo = [(480, 3.0, 1), (500, 90.0, 1), (540, 11.0, 1), (560, 20.0, 1), (600, 30.0, 1)]
     write_run(runs, "T-v0", "rpo", 1, rpo, iterations[:6], {**status, "state": "stopped_early", "global_step": 600,
                                                             "stop_after": 550})
