@@ -147,6 +147,8 @@ EPISODE_TAGS = {"charts/episodic_return": "return", "charts/episodic_length": "l
 # runs.csv's first columns: the run's folder name, its ids and its status.json's
 RUN_COLUMNS = ["run", "task", "method", "seed", "total_timesteps", "stop_after", "state"]
 DATA_FILES = ("episodes.csv.gz", "iterations.csv.gz")
+EPISODE_COLUMNS = ["run", "task", "method", "seed", "step", "return", "length"]
+ITERATION_COLUMNS = ["run", "task", "method", "seed", "step", "wall_time"]  # then one column a tag
 # %.9g keeps every float32 TensorBoard stores; wall times (seconds since 1970) to the millisecond
 FORMATS = {"wall_time": "%.3f"}
 FLOAT_FORMAT = "%.9g"
@@ -198,11 +200,10 @@ def read_events(root, env_ids=None, methods=None):
             wide = points.pivot_table(index="step", columns="tag", values="value", aggfunc="last", dropna=False)
             wide.insert(0, "wall_time", points.groupby("step")["wall_time"].min())  # the iteration's first scalar
             iterations.append(wide.reset_index().assign(**ids))
-    episodes = pd.DataFrame(episodes, columns=["run", "task", "method", "seed", "step", "return", "length"])
-    fixed = ["run", "task", "method", "seed", "step", "wall_time"]
-    iterations = pd.concat(iterations) if iterations else pd.DataFrame(columns=fixed)
-    iterations = iterations[fixed + sorted(c for c in iterations.columns if c not in fixed)]
-    return Data(runs, episodes, iterations.reset_index(drop=True))
+    episodes = pd.DataFrame(episodes, columns=EPISODE_COLUMNS)
+    iterations = pd.concat(iterations) if iterations else pd.DataFrame(columns=ITERATION_COLUMNS)
+    tags = sorted(c for c in iterations.columns if c not in ITERATION_COLUMNS)
+    return Data(runs, episodes, iterations[ITERATION_COLUMNS + tags].reset_index(drop=True))
 
 
 def encode(data):
@@ -211,13 +212,15 @@ def encode(data):
     import gzip
 
     def csv_bytes(frame):
-        text = frame.drop(columns=[c for c in frame.columns[6:] if frame[c].isna().all()])
+        text = frame.copy()
         for column in text.columns[text.dtypes.map(lambda d: d.kind == "f")]:
             fmt = FORMATS.get(column, FLOAT_FORMAT)
             text[column] = [fmt % v if np.isfinite(v) else "" for v in text[column]]
         return gzip.compress(text.to_csv(index=False, lineterminator="\n").encode(), mtime=0)
 
-    return dict(zip(DATA_FILES, map(csv_bytes, (data.episodes, data.iterations))))
+    tags = data.iterations.columns[len(ITERATION_COLUMNS):]
+    iterations = data.iterations.drop(columns=[t for t in tags if data.iterations[t].isna().all()])
+    return dict(zip(DATA_FILES, map(csv_bytes, (data.episodes, iterations))))
 
 
 def decode(files, runs):
@@ -230,9 +233,8 @@ def decode(files, runs):
     def frame(blob):
         table = pd.read_csv(io.BytesIO(gzip.decompress(blob)), float_precision="round_trip",
                             dtype={"run": str, "task": str, "method": str})
-        for column in ("return", "length", *table.columns[6:]):  # every value a float, whichever columns are empty
-            if column in table:
-                table[column] = table[column].astype(float)
+        for column in table.columns[5:]:  # after run, task, method, seed, step: floats, whichever columns are empty
+            table[column] = table[column].astype(float)
         return table
 
     return Data(runs, *(frame(files[name]) for name in DATA_FILES))
@@ -250,9 +252,10 @@ def read_data(folder, env_ids=None, methods=None):
             raise ValueError(f"runs.csv lacks {', '.join(sorted(set(RUN_COLUMNS) - set(rows[0])))}")
     except (OSError, ValueError) as e:
         sys.exit(f"error: no data in {folder} ({e}); plot.py RUNS --out {folder} writes it from the event files")
-    number = {"seed": int, "total_timesteps": int, "stop_after": int}
-    runs = [{k: number[k](r[k]) if k in number and r[k] else None if k in number else r[k] for k in RUN_COLUMNS}
-            for r in rows]
+    def value(column, text):
+        return text if column in ("run", "task", "method", "state") else int(text) if text else None
+
+    runs = [{k: value(k, r[k]) for k in RUN_COLUMNS} for r in rows]
     data = decode(files, runs)
     keep = [r for r in runs if not (env_ids and r["task"] not in env_ids or methods and r["method"] not in methods)]
     names = {r["run"] for r in keep}
@@ -273,12 +276,15 @@ def runs_of(data):
     tables = {name: dict(tuple(table.groupby("run", sort=False))) for name, table in
               (("episodes", data.episodes), ("iterations", data.iterations))}
     runs, progress = defaultdict(dict), {}
+    tags = {"episodes": {column: tag for tag, column in EPISODE_TAGS.items()},
+            "iterations": {tag: tag for tag in data.iterations.columns[len(ITERATION_COLUMNS):]}}
     for r in data.runs:
         scalars = {}
-        for name, columns in (("episodes", {c: t for t, c in EPISODE_TAGS.items()}),
-                              ("iterations", {c: c for c in data.iterations.columns[6:]})):
+        for name, columns in tags.items():
             table = tables[name].get(r["run"])
-            for column, tag in columns.items() if table is not None else ():
+            if table is None:
+                continue
+            for column, tag in columns.items():
                 kept = table[table[column].notna()]
                 if len(kept):
                     scalars[tag] = list(zip(kept["step"].astype(int).tolist(), kept[column].tolist()))
@@ -793,7 +799,8 @@ def bootstrap(rly, scores, func, reps, rng, what, unit):
     from tqdm import tqdm
 
     point, interval = {}, {}
-    print(f"[plot] aggregates: {what}, {len(scores)} {unit}s x {reps} bootstrap resamples", file=sys.stderr, flush=True)
+    print(f"[plot] aggregates: {what}, {len(scores)} {unit}{'s' * (len(scores) != 1)} x {reps} bootstrap resamples",
+          file=sys.stderr, flush=True)
     for key in tqdm(scores, desc=what, unit=unit, disable=None, leave=False):  # a bar on a terminal only
         one_point, one_interval = rly.get_interval_estimates({key: scores[key]}, func, reps=reps, random_state=rng)
         point.update(one_point)
