@@ -284,6 +284,9 @@ def test_stop_after_runs_a_sweep_in_pieces(tmp_path):
            "--out", str(out), *TINY]
     first = run_sweep(*cmd[:-len(TINY)], "--stop-after", "500", *TINY, cwd=tmp_path)
     assert first.returncode == 0, first.stdout + first.stderr
+    # the sweep ends with its folder's plot.py command, its paths relative to where the sweep ran
+    assert first.stdout.splitlines()[-1] == "[sweep] figures and tables: python " \
+        f"{ROOT / 'benchmarks' / 'plot.py'} runs --out runs/figures", first.stdout
     marker = markers(out)["Pendulum-v1__ppo__1"]
     assert (marker["state"], marker["global_step"], marker["total_timesteps"], marker["stop_after"]) == (
         "stopped_early", 512, steps, 500)
@@ -295,7 +298,8 @@ def test_stop_after_runs_a_sweep_in_pieces(tmp_path):
     with open(figures / "runs.csv") as f:
         (row,) = csv.DictReader(f)
     assert (row["last_step"], row["total_timesteps"], row["state"]) == ("512", str(steps), "stopped_early")
-    assert "(1 seed, no interval; 512 of 1.02k steps)" in (figures / "table.md").read_text()
+    # Pendulum's episodes of 200 steps end at 200 and 400: none in the run's last tenth, (460.8, 512]
+    assert "| – (no seed logged an episode in its last tenth; 512 of 1.02k steps) |" in (figures / "table.md").read_text()
     same = run_sweep(*cmd[:-len(TINY)], "--stop-after", "500", *TINY, cwd=tmp_path)
     assert "1 already done (finished, or at --stop-after 500), 0 to run" in same.stdout, same.stdout + same.stderr
     longer = run_sweep(*cmd[:-len(TINY)], "--stop-after", "768", *TINY, cwd=tmp_path)
