@@ -204,8 +204,9 @@ def layer_init(layer, std=np.sqrt(2), bias_const=0.0):
 
 class Agent(nn.Module):
     """The rollout samples `get_dist(x)` and values states by `get_value(x)`; the update scores
-    `get_action_and_value(x, action)`. Change the policy in `get_dist` (and the critic in `critic`): before it trains,
-    the run checks that the three agree (`check_agent`), and stops in one line naming the method if they do not."""
+    `get_action_and_value(x, action)`. Change the policy in `get_dist` (and the critic in `critic`): after each
+    rollout, before its update, the run checks that the three agree (`check_rollout`), and stops in one line
+    naming the method if they do not."""
 
     def __init__(self, obs_dim, action_dim, dist="normal", rpo_alpha=0.0, hidden=64):
         super().__init__()
@@ -463,7 +464,9 @@ def train(args):
             b_obs = torch.from_numpy(obs.reshape(-1, obs_dim)).to(device)
             b_actions = torch.from_numpy(actions.reshape(-1, action_dim)).to(device)
             with torch.no_grad():
-                b_logprobs = agent.get_dist(b_obs).log_prob(b_actions).sum(1)
+                b_dist = agent.get_dist(b_obs)
+                check_rollout(agent, policy, b_obs, b_dist, b_actions)  # the update can score what was sampled
+                b_logprobs = b_dist.log_prob(b_actions).sum(1)
                 values = agent.get_value(b_obs).view(args.num_steps, args.num_envs).cpu().numpy()
                 next_value = agent.get_value(torch.from_numpy(next_obs).to(device)).view(-1).cpu().numpy()
 
@@ -731,10 +734,11 @@ class Run:
         if self.done and not self.finished:
             print(f"run {self.dir} is at global step {self.global_step}, --stop-after {args.stop_after}: nothing "
                   "to do; a larger --stop-after, or none, goes on", flush=True)
-        if self.checkpoint is not None and not self.done:  # a kill between the two writes: the checkpoint's
-            status = read_status(self.dir)
-            if status is None or (status["iteration"], status["global_step"]) != (self.last_checkpoint,
-                                                                                   self.global_step):
+        if self.checkpoint is not None:  # this writer in status.json; a run with nothing to do, only if it is stale
+            status = read_status(self.dir) or {}  # (a kill between the checkpoint's write and its own)
+            done_as = "finished" if self.finished else "stopped_early"
+            if not self.done or (status.get("iteration"), status.get("global_step"), status.get("state")) != (
+                    self.last_checkpoint, self.global_step, done_as):
                 self.write_status(self.last_checkpoint, self.global_step, self.finished)
         if self.done:  # nothing written: the next writer may come
             self.release()
@@ -936,9 +940,9 @@ class Run:
         obs_stats = self.state["normalization"][0][0]  # env 0's observation statistics
         if args.save_model:
             save_atomically({"args": vars(args), "obs_dim": agent.actor_mean[0].in_features, "action_dim":
-                             agent.actor_logstd.shape[1], "agent": agent.state_dict(), "obs_rms": obs_stats},
+                             agent.actor_mean[-1].out_features, "agent": agent.state_dict(), "obs_rms": obs_stats},
                             os.path.join(self.dir, "model.pt"))
-        device = agent.actor_logstd.device
+        device = next(agent.parameters()).device
         returns = self.evaluation(lambda: evaluate(agent, obs_stats, args, episodes, args.seed, device, self.stop)
                                   if episodes else [])
         if self.stop:
@@ -1084,36 +1088,69 @@ def check_agent(agent, x):
     """Stop the run, in one line naming the method, if the Agent's methods disagree on observations x: the rollout
     samples `get_dist(x)` and values by `get_value(x)`, the update scores `get_action_and_value(x, action)`
     (compared unperturbed: alpha 0), and CleanRL's rollout call `get_action_and_value(x)` must draw get_dist's
-    sample. torch's generators are left as they were, so the run's numbers do not change."""
+    sample. The entropy, a term of the loss alone, is the update's to define. Log-probabilities that are not finite
+    are check_rollout's. torch's generators are left as they were, so the run's numbers do not change."""
     device = x.device
     with torch.random.fork_rng(devices=[device] if device.type == "cuda" else [], device_type=device.type), \
             torch.no_grad():
         alpha, agent.rpo_alpha = agent.rpo_alpha, 0.0
         try:
             torch.manual_seed(0)
-            dist = agent.get_dist(x)
-            action = dist.sample()
-            logprob = dist.log_prob(action).sum(1)
+            try:
+                dist = agent.get_dist(x)
+                action = dist.sample()
+                logprob = dist.log_prob(action).sum(1)
+            except Exception as e:
+                sys.exit(f"error: the Agent's get_dist(x) cannot be sampled and scored per action dimension "
+                         f"({type(e).__name__}: {' '.join(str(e).split())}); return a distribution whose "
+                         "log_prob(action) has one value per action dimension (a Normal, not an Independent)")
             torch.manual_seed(0)
             try:
                 own_action, own_logprob, _, _ = agent.get_action_and_value(x)
-                _, scored_logprob, scored_entropy, scored_value = agent.get_action_and_value(x, action)
+                _, scored_logprob, _, scored_value = agent.get_action_and_value(x, action)
             except NotImplementedError:  # an entropy without a closed form, say: the update raises it itself
                 return
             pairs = {"get_action_and_value(x)'s action (get_dist(x)'s sample)": (own_action, action),
                      "get_action_and_value(x)'s log-probability": (own_logprob, logprob),
                      "get_action_and_value(x, action)'s log-probability": (scored_logprob, logprob),
                      "get_action_and_value(x, action)'s value": (scored_value.view(-1), agent.get_value(x).view(-1))}
-            with contextlib.suppress(NotImplementedError):  # (a tanh-squashed Normal has no entropy to compare)
-                pairs["get_action_and_value(x, action)'s entropy"] = (scored_entropy, dist.entropy().sum(1))
             wrong = [what for what, (a, b) in pairs.items() if a.shape != b.shape or not torch.allclose(
-                a.float(), b.float(), rtol=1e-4, atol=1e-5)]
+                *(t.float()[torch.isfinite(a) & torch.isfinite(b)] for t in (a, b)), rtol=1e-4, atol=1e-5)]
         finally:
             agent.rpo_alpha = alpha
     if wrong:
         sys.exit(f"error: the Agent's methods disagree: {wrong[0]} is not what get_dist(x) and get_value(x) give; "
                  "the rollout samples get_dist and values by get_value, the update scores get_action_and_value: "
                  "change the policy in get_dist (and the critic in critic), and have get_action_and_value call them")
+
+
+def check_rollout(agent, policy, b_obs, b_dist, b_actions):
+    """After a rollout, before its update: stop the run in one line if the update cannot score what the rollout
+    sampled. The Agent's methods agreeing on 32 of the rollout's states (`check_agent`); every log-probability
+    finite (in float32 a tanh rounds to 1 from about 9 on, say); and a rollout that acted in numpy (`rollout_policy`
+    approves it on a few states) computing get_dist's loc and scale on every state it saw (an edit of get_dist that
+    changes some states only, a clamp, say, shows here)."""
+    check_agent(agent, b_obs[::max(1, len(b_obs) // 32)])
+    not_finite = int((~torch.isfinite(b_dist.log_prob(b_actions).sum(1))).sum())
+    if not_finite:
+        sys.exit(f"error: {not_finite} of the rollout's {len(b_actions)} actions have no finite log-probability "
+                 "under get_dist (a tanh that rounds to 1 in float32, say): the update cannot score them; keep what "
+                 "get_dist samples inside what its log_prob can score (clamp a squashed action inside (-1, 1))")
+    numpy_policy = getattr(policy, "numpy_policy", None)
+    if numpy_policy is not None:  # 64 rows a call, as rollout_policy's check (numpy's matmul threads past that)
+        x = b_obs.cpu().numpy()
+        zeros = np.zeros((len(x), b_dist.loc.shape[-1]), dtype=np.float32) if hasattr(b_dist, "loc") else None
+        agree = np.zeros(len(x), dtype=bool)
+        if type(b_dist) in FAMILIES and zeros is not None:
+            loc = np.concatenate([numpy_policy(x[i:i + 64], zeros[i:i + 64]) for i in range(0, len(x), 64)])
+            unit = np.concatenate([numpy_policy(x[i:i + 64], zeros[i:i + 64] + 1) for i in range(0, len(x), 64)])
+            agree = (np.isclose(loc, b_dist.loc.cpu().numpy(), rtol=1e-4, atol=1e-5)
+                     & np.isclose(unit - loc, b_dist.scale.cpu().numpy(), rtol=1e-4, atol=1e-5)).all(1)
+        if not agree.all():
+            sys.exit(f"error: the rollout acted in numpy (numpy_policy), which matches get_dist on the states it was "
+                     f"checked on but not on {int((~agree).sum())} of this rollout's {len(x)}: get_dist was changed "
+                     "for some states only; make numpy_policy compute it, or set agent.acts_in_torch = True (the "
+                     "rollout then samples get_dist(obs) in torch)")
 
 
 def numpy_policy(agent):
@@ -1144,7 +1181,6 @@ def rollout_policy(agent, next_obs, obs):
     examples = np.concatenate([next_obs, obs.reshape(-1, obs.shape[-1])])
     examples = examples[::max(1, len(examples) // 32)]  # a few: numpy's matmul goes multithreaded past 64 rows
     examples = torch.from_numpy(examples).to(device)
-    check_agent(agent, examples)  # the rollout's and the update's policy are one (or one line stops the run)
     if not getattr(agent, "acts_in_torch", False):
         try:  # whatever a changed Agent breaks here sends it to torch
             dist = agent.get_dist(examples)
@@ -1159,7 +1195,11 @@ def rollout_policy(agent, next_obs, obs):
                 standard = family(torch.zeros(loc.shape[1], device=device), torch.ones(loc.shape[1], device=device),
                                   validate_args=False)
                 noise = iter(standard.sample(obs.shape[:2]).cpu().numpy())  # a step's noise per call
-                return lambda x: policy(x, next(noise))
+                def act(x):
+                    return policy(x, next(noise))
+
+                act.numpy_policy = policy  # check_rollout holds it to get_dist on every state
+                return act
         except Exception:
             pass
         agent.acts_in_torch = True
@@ -1183,9 +1223,13 @@ def sample(dist):
 
 def deterministic_action(dist):
     """The action evaluation takes: the distribution's mean (Normal, Laplace: the location; Gumbel: location + 0.5772
-    scale); a transformed distribution without one (tanh-squashed, say), its base's through its transforms."""
+    scale); where the mean is not finite (a Cauchy's), the mode; a transformed distribution without one
+    (tanh-squashed, say), its base's through its transforms."""
     try:
-        return dist.mean
+        action = dist.mean
+        if torch.isfinite(action).all():
+            return action
+        return dist.mode  # a mean that is undefined (a Cauchy's): the mode
     except NotImplementedError:
         if not isinstance(dist, torch.distributions.TransformedDistribution):
             raise

@@ -78,6 +78,7 @@ def test_a_new_run_never_reuses_a_folder(tmp_path):
 
 @pytest.mark.parametrize("flags, message", [
     (["--ent-coefs", "0.5", "0.5", "0.5"], "--ent-coefs gives 0.5 more than once"),
+    (["--ent-coefs", "0.1234567", "0.1234568"], "--ent-coefs gives 0.123457 more than once"),  # one run name
     (["--ent-coefs", "0.0", "0.01", "--ent-coef", "0.0"], "--ent-coef is set by the sweep"),
     (["--ent-coef=0.0"], "--ent-coef is set by the sweep"),
 ])
@@ -180,6 +181,131 @@ def test_a_family_written_into_get_dist_is_the_family_the_rollout_samples():
     assert abs(kurtosis - 6.0) < 0.5, kurtosis
 
 
+
+def test_what_defines_a_method_covers_every_field_a_variant_script_adds():
+    """A field a variant adds to ppo_continuous.py's Args either defines its method (the sweep refuses it after
+    `--`) or is named here as machinery: a new variant field cannot slip past the check unseen."""
+    import dataclasses
+
+    from benchmarks import sweep
+    from benchmarks.common import SCRIPTS
+
+    machinery = {"sweep", "engine", "hidden"}  # the entropy sweep's own bookkeeping, the simulator, the width
+    base = {f.name for f in dataclasses.fields(load_script("ppo_continuous.py").Args)}
+    for script in [*SCRIPTS, BATCHED]:
+        added = {f.name for f in dataclasses.fields(load_script(script).Args)} - base
+        assert added <= set(sweep.DEFINING) | machinery, (script, added - set(sweep.DEFINING) - machinery)
+
+
+def test_an_edit_of_get_dist_on_some_states_only_stops_a_numpy_rollout_before_its_update():
+    """rollout_policy approves numpy on a few states; get_dist clamped on 3% of them (a clamp) passes that, and the
+    rollout's actions there come from numpy's unclamped location. check_rollout holds numpy to get_dist on every
+    state of the rollout and stops the run; the same policy held to the unedited get_dist passes."""
+    module = load_script("rpo_continuous.py")
+    torch.manual_seed(0)
+    agent = module.Agent(3, 1, "normal", 0.5)
+    with torch.no_grad():
+        agent.actor_mean[-1].weight.mul_(100)  # locations of about +-1 and beyond
+    rng = np.random.default_rng(0)
+    b_obs = torch.from_numpy(rng.normal(size=(2048, 3)).astype(np.float32))
+    with torch.inference_mode():
+        policy = module.rollout_policy(agent, b_obs[:1].numpy(), b_obs[1:33].numpy()[:, None])
+        assert policy.numpy_policy is not None  # the fast path, approved on those few states
+        b_dist = agent.get_dist(b_obs)
+        actions = b_dist.sample()
+        module.check_rollout(agent, policy, b_obs, b_dist, actions)  # agrees: no exit
+        loc = b_dist.loc.clone()
+        some = (torch.arange(2048) % 33 == 32) & (torch.arange(2048) >= 33)  # none that rollout_policy checked
+        loc[some] = loc[some].clamp(-0.05, 0.05)
+        clamped = torch.distributions.Normal(loc, b_dist.scale)
+        with pytest.raises(SystemExit) as stopped:
+            module.check_rollout(agent, policy, b_obs, clamped, actions)
+    message = str(stopped.value.code)
+    assert message.startswith("error: the rollout acted in numpy (numpy_policy), which matches get_dist on the "
+                              "states it was checked on but not on "), message
+    assert int(message.split("but not on ")[1].split()[0]) == int(
+        (some & ~torch.isclose(loc, b_dist.loc, rtol=1e-4, atol=1e-5).all(1)).sum())
+
+
+def test_a_squashed_actor_whose_samples_round_to_the_bound_stops_in_one_line(tmp_path, monkeypatch):
+    """A tanh-squashed Normal of scale e^2 draws actions that float32 rounds to exactly +-1, whose log-probability
+    is not finite: the run stops before its first update, saying so (not "the methods disagree", not a traceback)."""
+    module = load_script("rpo_continuous.py")
+
+    class Squashed(module.Agent):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            self.actor_logstd.data.fill_(2.0)
+
+        def get_dist(self, x, perturb=False):
+            return torch.distributions.TransformedDistribution(
+                super().get_dist(x, perturb), [torch.distributions.TanhTransform()])
+
+        def get_action_and_value(self, x, action=None):
+            probs = self.get_dist(x, perturb=action is not None)
+            if action is None:
+                action = probs.sample()
+            return action, probs.log_prob(action).sum(1), probs.base_dist.entropy().sum(1), self.critic(x)
+
+    monkeypatch.setattr(module, "Agent", Squashed)
+    with pytest.raises(SystemExit) as stopped:
+        train_in_process(module, tmp_path, total_timesteps=256, num_steps=128, num_minibatches=4, update_epochs=1)
+    message = str(stopped.value.code)
+    assert message.startswith("error: ") and "have no finite log-probability under get_dist" in message, message
+    assert "\n" not in message
+
+
+def test_an_independent_distribution_in_get_dist_stops_in_one_line(tmp_path, monkeypatch):
+    module = load_script("rpo_continuous.py")
+
+    class Independent(module.Agent):
+        def get_dist(self, x, perturb=False):
+            return torch.distributions.Independent(super().get_dist(x, perturb), 1)
+
+    monkeypatch.setattr(module, "Agent", Independent)
+    with pytest.raises(SystemExit) as stopped:
+        train_in_process(module, tmp_path, total_timesteps=256, num_steps=128, num_minibatches=4, update_epochs=1)
+    message = str(stopped.value.code)
+    assert message.startswith("error: the Agent's get_dist(x) cannot be sampled and scored per action dimension"), \
+        message
+
+
+def test_an_edited_entropy_term_is_the_update_s_own_and_trains(tmp_path, monkeypatch):
+    """The entropy is a term of the loss alone: an edit of it in get_action_and_value leaves the sampled and the
+    scored policy one, and the run trains (it was refused, with advice get_dist cannot follow)."""
+    module = load_script("rpo_continuous.py")
+
+    class MeanEntropy(module.Agent):
+        def get_action_and_value(self, x, action=None):
+            action, logprob, entropy, value = super().get_action_and_value(x, action)
+            return action, logprob, entropy * 0.5, value  # half the bonus's term
+
+    monkeypatch.setattr(module, "Agent", MeanEntropy)
+    run_dir = train_in_process(module, tmp_path, total_timesteps=256, num_steps=128, num_minibatches=4,
+                               update_epochs=1)
+    assert json.loads((run_dir / "status.json").read_text())["state"] == "finished"
+
+
+def test_a_batched_run_checks_its_agent_on_every_rollout_s_states(tmp_path, monkeypatch):
+    """The batched script checked once, before its loop, on a fresh run's first observations (all zeros): an edit
+    of get_action_and_value that scales x trained to "finished". Checked on each rollout's states, it stops at the
+    first iteration."""
+    module = load_script(BATCHED)
+
+    class Scaled(module.Agent):
+        def get_action_and_value(self, x, action=None):
+            return super().get_action_and_value(x * 1.5, action)
+
+    monkeypatch.setattr(module, "Agent", Scaled)
+    monkeypatch.setattr(sys, "argv", [BATCHED, "--env-id", "Cartpole", "--engine", "mujoco", "--num-envs", "8",
+                                      "--num-steps", "16", "--hidden", "16", "--update-epochs", "1",
+                                      "--total-timesteps", "256", "--no-compile", "--runs-dir", str(tmp_path / "runs")])
+    with pytest.raises(SystemExit) as stopped:
+        module.train(module.parse_args())
+    assert str(stopped.value.code).startswith("error: the Agent's methods disagree: get_action_and_value(x)"), \
+        stopped.value.code
+
+
 # ---- samples the family can give -------------------------------------------------------------------------------------
 def test_the_gumbel_sampler_draws_only_points_the_family_can_give():
     """2^27 draws of the rollout's standard Gumbel noise: none below -log(-log(2^-25)) = -2.85 (torch's sampler puts
@@ -245,6 +371,39 @@ def test_a_failing_evaluation_leaves_the_trained_run_finished(tmp_path, monkeypa
     assert "warning: the final evaluation failed (RuntimeError: the evaluation env is gone)" in capsys.readouterr().err
 
 
+
+def test_a_state_dependent_scale_trains_evaluates_and_saves(tmp_path, monkeypatch):
+    """actor_logstd turned into a head of the state (an nn.Linear): the run trains (in torch), saves its model and
+    evaluates; the end no longer reads actor_logstd's device or shape, which left the run unfinishable."""
+    module = load_script("rpo_continuous.py")
+
+    class StateScale(module.Agent):
+        def __init__(self, obs_dim, action_dim, *args, **kwargs):
+            super().__init__(obs_dim, action_dim, *args, **kwargs)
+            del self.actor_logstd  # a parameter no more
+            self.actor_logstd = torch.nn.Linear(obs_dim, action_dim)
+
+        def get_dist(self, x, perturb=False):
+            loc = self.actor_mean(x)
+            if perturb:
+                loc = loc + (torch.rand_like(loc) * 2 - 1) * self.rpo_alpha
+            return torch.distributions.Normal(loc, self.actor_logstd(x).clamp(-5, 2).exp())
+
+    monkeypatch.setattr(module, "Agent", StateScale)
+    run_dir = train_in_process(module, tmp_path, total_timesteps=256, num_steps=128, num_minibatches=4,
+                               update_epochs=1, eval_episodes=1, save_model=True)
+    assert json.loads((run_dir / "status.json").read_text())["state"] == "finished"
+    assert len(read_scalars(run_dir)["eval/episodic_return"]) == 1
+    assert torch.load(run_dir / "model.pt", weights_only=False)["action_dim"] == 1
+
+
+def test_evaluation_acts_with_the_mode_where_the_mean_is_undefined():
+    module = load_script("rpo_continuous.py")
+    loc = torch.tensor([[0.3, -2.0]])
+    assert torch.equal(module.deterministic_action(torch.distributions.Cauchy(loc, torch.ones(1, 2))), loc)
+    assert torch.equal(module.deterministic_action(torch.distributions.Normal(loc, torch.ones(1, 2))), loc)
+
+
 # ---- flags that cannot relabel a method ------------------------------------------------------------------------------
 @pytest.mark.parametrize("methods, extra, name", [
     (["rpo"], ["--rpo-alpha", "0"], "--rpo-alpha"),
@@ -253,6 +412,8 @@ def test_a_failing_evaluation_leaves_the_trained_run_finished(tmp_path, monkeypa
     (["rad"], ["--method", "drac"], "--method"),
     (["ppo"], ["--ent-coef", "0.01"], "--ent-coef"),
     (["ppo_ent0.01"], ["--ent-coefs", "0.5"], "--ent-coefs"),
+    (["drac"], ["--drac-coef", "0"], "--drac-coef"),  # DrAC without its regularizer
+    (["rad"], ["--aug-low", "1", "--aug-high", "1"], "--aug-low"),  # RAD without augmentation: PPO
 ])
 def test_a_sweep_refuses_a_flag_that_changes_what_any_method_is(methods, extra, name, tmp_path):
     result = run_sweep("--methods", *methods, "--env-ids", "Pendulum-v1", "--seeds", "1", "--dry-run", "--", *extra,
@@ -295,6 +456,49 @@ def test_a_resume_with_nothing_to_do_changes_no_file(tmp_path):
     assert again.returncode == 0 and "nothing to do" in again.stdout, again.stderr[-2000:]
     assert files_of(run_dir) == before
     assert json.loads((run_dir / "status.json").read_text())["stop_after"] == 600
+
+
+
+def test_a_resume_with_nothing_to_do_repairs_a_stale_status(tmp_path):
+    """A kill between the checkpoint's write and status.json's left status.json behind ("running", an iteration
+    earlier): a resume with nothing to do brings it up to the checkpoint (a sweep's marker would otherwise never
+    say done, and every rerun relaunch the job)."""
+    first = run_script("rpo_continuous.py", *PENDULUM, "--total-timesteps", "1280", "--stop-after", "384",
+                       cwd=tmp_path)
+    assert first.returncode == 0, first.stderr[-2000:]
+    (run_dir,) = run_dirs(tmp_path / "runs")
+    status_path = run_dir / "status.json"
+    right = json.loads(status_path.read_text())
+    status_path.write_text(json.dumps({**right, "state": "running", "iteration": 2, "global_step": 256}))
+    again = run_script("rpo_continuous.py", "--resume", str(run_dir), "--stop-after", "384", cwd=tmp_path)
+    assert again.returncode == 0 and "nothing to do" in again.stdout, again.stderr[-2000:]
+    repaired = json.loads(status_path.read_text())
+    assert (repaired["state"], repaired["iteration"], repaired["global_step"]) == ("stopped_early", 3, 384)
+
+
+def test_a_resume_that_writes_names_itself_at_once(tmp_path):
+    """The refusal names the process that holds the folder: a resume records itself in status.json before its
+    first iteration (it waited for its first checkpoint, so the refusal named the writer before it)."""
+    first = run_script("rpo_continuous.py", *PENDULUM, "--total-timesteps", "2000000", "--stop-after", "128",
+                       cwd=tmp_path)
+    assert first.returncode == 0, first.stderr[-2000:]
+    (run_dir,) = run_dirs(tmp_path / "runs")
+    env = {**os.environ, "PYTHONWARNINGS": "ignore"}
+    a = subprocess.Popen([sys.executable, str(ROOT / "rpo_continuous.py"), "--resume", str(run_dir),
+                          "--stop-after", "1000000", "--checkpoint-every", "0"], cwd=tmp_path, env=env,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.time() + 120
+        while (json.loads((run_dir / "status.json").read_text()).get("writer") or "").split(" on ")[0] != (
+                f"pid {a.pid}") and time.time() < deadline:
+            time.sleep(0.2)
+        os.kill(a.pid, signal.SIGSTOP)
+        b = run_script("rpo_continuous.py", "--resume", str(run_dir), "--stop-after", "512", cwd=tmp_path)
+        (line,) = b.stderr.strip().splitlines()
+        assert line.startswith(f"error: the run folder {run_dir} is being written by pid {a.pid} on "), line
+    finally:
+        a.kill()
+        a.wait()
 
 
 def test_a_run_says_the_steps_it_makes_and_where_it_resumed(tmp_path):
