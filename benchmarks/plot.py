@@ -54,6 +54,7 @@ import csv
 import json
 import re
 import sys
+import textwrap
 import warnings
 import zlib
 from collections import defaultdict
@@ -71,11 +72,15 @@ RUN_WINDOW = ("return: each run's mean logged episodic return over the last tent
               "step the run reached (its last logged step, runs.csv's last_step)")
 WINDOW = f"{RUN_WINDOW}; mean ± std over seeds (n)"
 FINAL = f"final return: the mean of the last {LAST_EPISODES} logged episodic returns of each run (one an episode)"
-# fixed colours: a method looks the same in every figure; others get one from their name
-COLORS = {"ppo": "tab:blue", "rpo": "tab:red", "rad": "tab:green", "drac": "tab:purple", "rpo_anneal": "tab:orange",
-          # the dists preset (figure 5): PPO's in blues, RPO's in reds and browns, the Gaussian as PPO and RPO
-          "ppo_normal": "tab:blue", "rpo_normal": "tab:red", "ppo_laplace": "tab:cyan", "rpo_laplace": "tab:pink",
-          "ppo_gumbel": "navy", "rpo_gumbel": "tab:brown", "ppo_batched": "tab:blue", "rpo_batched": "tab:red"}
+# one colour a method family, the same in every figure; a family's variants (figure 4's annealing, figure 5's
+# distributions) keep it and differ by line style; the batched script's PPO and RPO are PPO and RPO
+COLORS = {"ppo": "tab:blue", "rpo": "tab:red", "rad": "tab:green", "drac": "tab:purple"}
+VARIANT_STYLES = {"": "-", "normal": "-", "batched": "-", "anneal": "--", "laplace": ":", "gumbel": "-."}
+# the legends' words, the paper's; `<base>_alpha<a>` and `..._ent<c>` are named in `display_name`
+NAMES = {"ppo": "PPO", "rpo": "RPO (alpha 0.5)", "rad": "RAD", "drac": "DrAC", "rpo_anneal": "RPO-Annealing",
+         "ppo_batched": "PPO", "rpo_batched": "RPO", "ppo_normal": "PPO (Gaussian)", "rpo_normal": "RPO (Gaussian)",
+         "ppo_laplace": "PPO + Laplace", "rpo_laplace": "RPO + Laplace", "ppo_gumbel": "PPO + Gumbel",
+         "rpo_gumbel": "RPO + Gumbel"}
 PALETTE = ["tab:pink", "tab:olive", "tab:cyan", "gold", "navy", "teal", "crimson", "indigo", "sienna", "lime"]
 # a sweep's coefficients, `<base>_ent<c>` (the entropy sweep's runs) and `<base>_alpha<a>` (the alpha preset's),
 # in one colormap each, ordered by value, the paper's values evenly spaced (others in between, on a log scale);
@@ -107,19 +112,19 @@ def coefficient(method):
 
 
 def colors_of(methods):
-    """{method: colour}: the fixed colours; a sweep's coefficients along its colormap from low to high, at the same
-    place in every figure (so that 0.001 to 1000 read as a gradient); the rest a colour from their name, the next
-    free one of the palette where an earlier method of the figure has it."""
+    """{method: colour}: its family's (`variant`); a sweep's coefficients along its colormap from low to high, at the
+    same place in every figure (so that 0.001 to 1000 read as a gradient); the rest a colour from their name, the
+    next free one of the palette where an earlier method of the figure has it."""
     import matplotlib
 
     colors = {}
     for method in methods:
-        if method in COLORS:
-            colors[method] = COLORS[method]
+        if variant(method):
+            colors[method] = COLORS[variant(method)[0]]
             continue
         if coefficient(method) is None:
             start = zlib.crc32(method.encode())
-            taken = set(colors.values()) | {COLORS[m] for m in methods if m in COLORS}
+            taken = set(colors.values()) | {COLORS[variant(m)[0]] for m in methods if variant(m)}
             free = [PALETTE[(start + i) % len(PALETTE)] for i in range(len(PALETTE))]
             colors[method] = next((c for c in free if c not in taken), free[0])
             continue
@@ -134,6 +139,31 @@ def colors_of(methods):
         place = np.interp(log(value), [log(k) for k in known], np.linspace(0, 0.9, len(known)))
         colors[method] = matplotlib.colormaps[name](place)
     return colors
+
+
+def variant(method):
+    """(family, variant) of a method of a fixed family (`ppo` ("ppo", ""), `rpo_laplace` ("rpo", "laplace")), or
+    None."""
+    family, _, kind = method.partition("_")
+    return (family, kind) if family in COLORS and kind in VARIANT_STYLES else None
+
+
+def line_style(method):
+    """A family's variants' line styles (VARIANT_STYLES); solid for every other method."""
+    return VARIANT_STYLES[variant(method)[1]] if variant(method) else "-"
+
+
+def display_name(method):
+    """The method in the paper's words (NAMES): `rpo_alpha0.01` "RPO (alpha 0.01)", `ppo_ent0.01` "PPO (entropy
+    0.01)"; a name it does not know as it is."""
+    if method in NAMES:
+        return NAMES[method]
+    if (found := coefficient(method)) is None:
+        return method
+    family, value = found
+    base, kind = family.rsplit("_", 1)  # ppo_entropy_sweep_ent<c>: the entropy sweep's PPO
+    name = next((NAMES[f] for f in ("ppo", "rad", "drac") if base.startswith(f)), "RPO" if "rpo" in base else base)
+    return f"{name} ({'alpha' if kind == 'alpha' else 'entropy'} {value:g})"
 
 
 def task_id(env_slug):
@@ -391,18 +421,91 @@ def steps_label(x, _=None):
     return f"{x / 1e6:g}M" if abs(x) >= 1e6 else f"{x / 1e3:g}k" if x else "0"
 
 
-def plot_curves(runs, tag, ylabel, path, smooth, progress=None):
+# the return range of tasks whose rewards are bounded (an id ending in "/" is a prefix of ids): return bands are
+# clipped to it and the aggregates normalize by it
+RETURN_RANGES = {"dm_control/": (0.0, 1000.0), "Cartpole": (0.0, 500.0)}  # DeepMind Control; IsaacGym's Cartpole
+ENTROPY_LABEL = "entropy (nats, summed over action dimensions)"
+# a run resumed where an iteration's wall time is this many times its run's median and at least RESUME_SECONDS:
+# a restart (and its torch.compile) takes tens of seconds, a checkpoint write or a busy core does not
+RESUME_GAP, RESUME_SECONDS = 10, 30.0
+GRID_TASKS = 16  # more tasks than this: a grid of GRID_COLUMNS small panels, one legend below it
+GRID_COLUMNS = 8
+
+
+def return_range(task):
+    """The task's (low, high) return range of RETURN_RANGES, or None."""
+    return next((r for key, r in RETURN_RANGES.items() if task == key or key.endswith("/") and
+                 task.startswith(key)), None)
+
+
+def short_task(task):
+    """A DeepMind Control id without "dm_control/" and "-v0" (a small panel's title); others as they are."""
+    return re.sub(r"-v0$", "", task[len("dm_control/"):]) if task.startswith("dm_control/") else task
+
+
+def resume_steps(data):
+    """{(task, method, seed): [step, ...]}: the first iteration after each resume of a run, where its wall time
+    jumps (RESUME_GAP, RESUME_SECONDS); an iteration rerun after a resume keeps its first wall time (read_events)."""
+    found = {}
+    for run, table in data.iterations.groupby("run", sort=False):
+        table = table.sort_values("step")
+        gaps = np.diff(table["wall_time"].to_numpy())
+        if len(gaps) < 2 or not np.isfinite(gaps).all():
+            continue
+        jumps = table["step"].to_numpy()[1:][gaps > max(RESUME_GAP * np.median(gaps), RESUME_SECONDS)]
+        if len(jumps):
+            row = table.iloc[0]
+            found[row["task"], row["method"], int(row["seed"])] = [int(x) for x in jumps]
+    return found
+
+
+def seeds_label(method, n, note=""):
+    """A legend's "RPO (alpha 0.5), 3 seeds; 1.0M of 8M steps"."""
+    return f"{display_name(method)}, {n} seed{'s' * (n != 1)}{'; ' * bool(note)}{note}"
+
+
+def draw_reference(ax, task, mean, std, color, label):
+    """A published final return beyond the x-axis, as a short band (mean ± std) with a marker at the panel's right
+    edge, clipped to the task's return range."""
+    import matplotlib.patches
+    import matplotlib.transforms
+
+    low, high = return_range(task) or (-np.inf, np.inf)
+    at_edge = matplotlib.transforms.blended_transform_factory(ax.transAxes, ax.transData)  # x in the panel, y data
+    y, bottom, top = (float(np.clip(v, low, high)) for v in (mean, mean - std, mean + std))
+    ax.add_patch(matplotlib.patches.Rectangle((0.92, bottom), 0.08, top - bottom, transform=at_edge, color=color,
+                                              alpha=0.25, lw=0, clip_on=False))
+    return ax.plot([0.92, 1.0], [y, y], transform=at_edge, color=color, lw=2, marker="<", markevery=[1], ms=6,
+                   clip_on=False, label=label)[0]
+
+
+def plot_curves(runs, tag, ylabel, path, smooth, progress=None, references=None, resumes=None):
+    """One panel per task (each its own x-range, 0 to the furthest step its runs reached), each method's mean over
+    seeds with a band of one sample std (clipped to the task's return range on returns), `references`' published
+    finals at the right edge (read_reference's), and a tick at the bottom where a run resumed (`resumes`,
+    resume_steps')."""
+    import matplotlib.lines
     import matplotlib.ticker
+    import matplotlib.transforms
 
     plt = pyplot()
     tasks = sorted({t for t, _ in runs})
-    cols = min(4, len(tasks))
+    grid = len(tasks) > GRID_TASKS
+    cols = GRID_COLUMNS if grid else min(4, len(tasks))
     rows = -(-len(tasks) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.2 * rows), squeeze=False)
+    width, height = (2.3, 1.8) if grid else (4.2, 3.2)
+    fig, axes = plt.subplots(rows, cols, figsize=(width * cols, height * rows + 0.8), squeeze=False,
+                             layout="constrained")
     methods = method_order(runs)
-    colors, shared = colors_of(methods), {}
-    many = len(methods) > 6  # then one legend beside the panels, which it would otherwise cover
+    colors, shared, published = colors_of(methods), {}, {}
+    ends = {t: max(last_step(s) for (task, _), seeds in runs.items() if task == t for s in seeds.values())
+            for t in tasks}
+    one_legend = grid or len(methods) > 6  # then one legend for the figure, which the panels' would cover
+    resumed = matplotlib.lines.Line2D([], [], color="0.3", ls="none", marker="|", ms=10, mew=1.5,
+                                      label="a run resumed here (a gap in its iterations' wall times)")
+    any_resumed = False
     for ax, task in zip(axes.flat, tasks):
+        panel_resumed = False
         for method in methods:
             seeds = runs.get((task, method), {})
             curves = [s[tag] for s in seeds.values() if s.get(tag)]
@@ -416,37 +519,61 @@ def plot_curves(runs, tag, ylabel, path, smooth, progress=None):
                 print(f"[plot] {task} {method}: its seeds' {tag} curves share no step (a seed just started?); "
                       "not drawn", file=sys.stderr)
                 continue
-            grid = np.linspace(start, end, 200)
-            values = np.array([np.interp(grid, steps, v) for steps, v in smoothed])
+            grid_steps = np.linspace(start, end, 200)
+            values = np.array([np.interp(grid_steps, steps, v) for steps, v in smoothed])
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)  # one seed: no std
                 mean, std = values.mean(0), values.std(0, ddof=1)  # the sample std, as the table's
+            low, high = (tag == "charts/episodic_return" and return_range(task)) or (-np.inf, np.inf)
             note = stopped_note(progress or {}, task, method)
-            label = f"{method} ({len(curves)}{'; ' * bool(note)}{note})"
-            line, = ax.plot(grid, mean, color=colors[method], label=label, lw=1.5)
-            ax.fill_between(grid, mean - std, mean + std, color=colors[method], alpha=0.2, lw=0)
+            line, = ax.plot(grid_steps, mean, color=colors[method], ls=line_style(method),
+                            label=seeds_label(method, len(curves), note), lw=1.5 if not grid else 1.0)
+            ax.fill_between(grid_steps, np.clip(mean - std, low, high), np.clip(mean + std, low, high),
+                            color=colors[method], alpha=0.2, lw=0)
             _, most, notes = shared.get(method, (None, 0, set()))
             shared[method] = (line, max(len(curves), most), notes | {note} - {""})
+            steps = sorted(x for seed in seeds for x in (resumes or {}).get((task, method, seed), []))
+            if steps:  # x in data, y at the panel's bottom edge
+                at_bottom = matplotlib.transforms.blended_transform_factory(ax.transData, ax.transAxes)
+                ax.plot(steps, [0.0] * len(steps), transform=at_bottom, color=colors[method], ls="none", marker="|",
+                        ms=10, mew=1.5, clip_on=False)
+                panel_resumed = any_resumed = True
+        for method, source, steps, cells in references or []:
+            if (task, method) in runs:
+                for mean, std, _ in cells.get(task, []):
+                    label = f"{display_name(method)}: {source}, {short(steps)} final"
+                    published[label] = draw_reference(ax, task, mean, std, colors[method], label)
+        ax.set_xlim(0, ends[task])
         ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(steps_label))
-        ax.set_title(task, fontsize=10)
-        ax.set_xlabel("timesteps")
-        ax.set_ylabel(ylabel)
+        differ = len(set(ends.values())) > 1  # panels of different budgets side by side: each says its own
+        title = short_task(task) if grid else task
+        ax.set_title(title + (f" ({short(ends[task])} steps)" if differ else ""), fontsize=7 if grid else 10)
         ax.grid(alpha=0.3)
-        if not many:
-            ax.legend(fontsize=7)
+        if grid:
+            ax.tick_params(labelsize=6)
+            if ax in axes.flat[len(tasks) - cols:]:  # the bottom of its column: a figure's x-label would sit under
+                ax.set_xlabel("timesteps", fontsize=7)  # the legend
+        else:
+            ax.set_xlabel("timesteps")
+            ax.set_ylabel(ylabel)
+        if not one_legend:
+            ax.legend(handles=ax.get_legend_handles_labels()[0] + [resumed] * panel_resumed, fontsize=7)
     for ax in axes.flat[len(tasks):]:
         ax.axis("off")
-    if many:
-        fig.legend([line for line, _, _ in shared.values()],  # each task's note: never a shorter finished run
-                   [f"{m} ({n}{'; ' * bool(notes)}{', '.join(sorted(notes))})" for m, (_, n, notes) in shared.items()],
-                   loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=8)
-    title = "mean over seeds (n) ± one sample std (ddof 1)" + (f", running mean of {smooth}" if smooth > 1 else "")
+    if grid:
+        fig.supylabel(ylabel, fontsize=9)
+    if one_legend:
+        handles = [line for line, _, _ in shared.values()] + list(published.values()) + [resumed] * any_resumed
+        # each task's note: never a shorter finished run
+        labels = [seeds_label(m, n, ", ".join(sorted(notes))) for m, (_, n, notes) in shared.items()]
+        labels += list(published) + [resumed.get_label()] * any_resumed
+        fig.legend(handles, labels, loc="outside lower center", ncol=min(4, len(handles)), fontsize=8)
+    title = "mean over seeds ± one sample std (ddof 1)" + (f", running mean of {smooth}" if smooth > 1 else "")
     if any(stopped_note(progress or {}, t, m) for t, m in runs):
         title += f"; {STOPPED}"
-    # one panel: the title on 2 lines
-    fig.suptitle(f"{ylabel}:{' ' if cols > 1 else chr(10)}{title}", fontsize=12 if cols > 1 else 9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110, bbox_inches="tight")
+    # wrapped to the figure's width: a long title would widen the canvas of one small panel
+    fig.suptitle(textwrap.fill(f"{ylabel}: {title}", int(width * cols * 11)), fontsize=9)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
@@ -488,8 +615,9 @@ def mean_cell(mean, std, n, digits=2, note=""):
 
 
 def read_reference(path):
-    """[(method, label, {task: cell})], a column for each (method, source, steps) of a CSV of published final returns
-    (task, method, mean, std, seeds, steps, source), or a one-line exit naming what is wrong."""
+    """[(method, source, steps, {task: [(mean, std, seeds), ...]})], one for each (method, source, steps) of a CSV of
+    published final returns (task, method, mean, std, seeds, steps, source) in the file's order, or a one-line exit
+    naming what is wrong."""
     columns = ["task", "method", "mean", "std", "seeds", "steps", "source"]
     try:
         with open(path, newline="") as f:
@@ -498,13 +626,11 @@ def read_reference(path):
             raise ValueError(f"it needs the columns {', '.join(columns)}")
         reference = {}
         for r in rows:
-            label = f"{r['method']}: {r['source']}, {short(float(r['steps']))}"
-            cells = reference.setdefault((r["method"], label), {})
-            cell = f"{float(r['mean']):.2f} ± {float(r['std']):.2f} ({int(r['seeds'])})"
-            cells[r["task"]] = f"{cells[r['task']]} / {cell}" if r["task"] in cells else cell
+            cells = reference.setdefault((r["method"], r["source"], float(r["steps"])), {})
+            cells.setdefault(r["task"], []).append((float(r["mean"]), float(r["std"]), int(r["seeds"])))
     except (OSError, ValueError, KeyError, TypeError) as e:
         sys.exit(f"error: cannot read the reference {path} ({e}); give a CSV with the columns {', '.join(columns)}")
-    return [(method, label, cells) for (method, label), cells in reference.items()]
+    return [(*key, cells) for key, cells in reference.items()]
 
 
 def write_table(rows, methods, out, progress=None, reference=None):
@@ -515,9 +641,11 @@ def write_table(rows, methods, out, progress=None, reference=None):
     caption = (f"{WINDOW}; table.csv and runs.csv also give the {FINAL}"
                + (f"; {STOPPED}" if any(notes.values()) else ""))
     columns = [(m, m, lambda t, m=m: cell.get((t, m), "–")) for m in methods]
-    for m, label, published in reference or []:  # after the method's own column and its earlier references, or last
+    for m, source, steps, published in reference or []:  # after the method's own column and earlier references
         at = max((i + 1 for i, (method, _, _) in enumerate(columns) if method == m), default=len(columns))
-        columns.insert(at, (m, label, lambda t, published=published: published.get(t, "–")))
+        cells = {t: " / ".join(f"{mean:.2f} ± {std:.2f} ({n})" for mean, std, n in values)  # several rows: one cell
+                 for t, values in published.items()}
+        columns.insert(at, (m, f"{m}: {source}, {short(steps)}", lambda t, cells=cells: cells.get(t, "–")))
     if reference:
         caption += ("; a column `method: source, steps` holds published final returns, mean ± std (seeds), at "
                     "their own step counts")
@@ -671,7 +799,7 @@ def plot_coefficients(runs, rows, path, progress=None):
         mine = [r for r in rows if (r[0], r[1]) == (family, task)]
         values = np.array([r[3] for r in mine])
         for ax, mean_at, std_at, ylabel, final in ((ret_ax, 5, 6, "return over the last tenth", headline_return),
-                                                   (ent_ax, 7, 8, "final policy entropy", final_entropy)):
+                                                   (ent_ax, 7, 8, f"final {ENTROPY_LABEL}", final_entropy)):
             ax.plot(values, [r[mean_at] for r in mine], color="0.5", lw=1, zorder=1)
             for r in mine:
                 ax.errorbar(r[3], r[mean_at], yerr=r[std_at], fmt="o", color=colors[r[2]], capsize=3, zorder=2)
@@ -680,8 +808,7 @@ def plot_coefficients(runs, rows, path, progress=None):
             for baseline in (m for m in ("ppo", RPO) if (task, m) in runs):
                 mean, _, n = mean_std([final(s) for s in runs[task, baseline].values()])
                 note = stopped_note(progress or {}, task, baseline)
-                ax.axhline(mean, color=colors[baseline], ls="--", lw=1.2,
-                           label=f"{baseline} ({n}{'; ' * bool(note)}{note})")
+                ax.axhline(mean, color=colors[baseline], ls="--", lw=1.2, label=seeds_label(baseline, n, note))
             if (values > 0).all():
                 ax.set_xscale("log")
             else:
@@ -848,8 +975,10 @@ def main(argv=None):
     out.mkdir(parents=True, exist_ok=True)
     before = {p.name: p.stat().st_mtime_ns for p in out.iterdir()}  # to say what this run wrote, not what was there
     methods = method_order(runs)
-    plot_curves(runs, "charts/episodic_return", "episodic return", out / "returns.png", args.smooth, progress)
-    plot_curves(runs, "losses/entropy", "policy entropy", out / "entropy.png", args.smooth, progress)
+    plot_curves(runs, "charts/episodic_return", "episodic return", out / "returns.png", args.smooth, progress,
+                reference or [], resume_steps(data))
+    plot_curves(runs, "losses/entropy", ENTROPY_LABEL, out / "entropy.png", args.smooth, progress,
+                resumes=resume_steps(data))
     for name, blob in files.items():
         (out / name).write_bytes(blob)
     print(write_table(table_rows(runs), methods, out, progress, reference))

@@ -123,7 +123,7 @@ def test_curves_band_is_the_sample_std_and_a_sweeps_coefficients_are_ordered(tmp
     runs = {("T-v0", m): {seed: {"r": [(0, v + i), (1000, v + i)]} for seed, v in enumerate(finals)}
             for i, m in enumerate(methods)}
     plot.plot_curves(runs, "r", "return", tmp_path / "r.png", smooth=1)
-    assert "± one sample std (ddof 1)" in titles[0]
+    assert "± one sample std (ddof 1)" in " ".join(titles[0].split())  # wrapped to the figure
     assert len(bands) == 4
     for low, high, _ in bands.values():
         assert np.allclose((high - low) / 2, np.std(finals, ddof=1))  # 1.528; ddof 0 would be 1.247
@@ -141,16 +141,22 @@ def test_curves_band_is_the_sample_std_and_a_sweeps_coefficients_are_ordered(tmp
     assert plot.colors_of(["rpo_alpha0.5"]) == {"rpo_alpha0.5": alphas["rpo_alpha0.5"]}  # whatever else is plotted
     between = plot.colors_of(["rpo_alpha0.2"])["rpo_alpha0.2"]  # between 0.1 and 0.5, on a log scale
     assert between == plasma(0.9 * (2 + np.log10(2) / np.log10(5)) / 8)
-    # no two methods of one figure share a colour, but the same method by two names (ppo and ppo_normal): the dists
-    # preset's six (rpo_normal and ppo_gumbel both took crimson from their names), and unknown names, as many as
-    # the palette has colours
+    # no two methods of one figure share a colour and a line style, but the same method by two names (ppo and
+    # ppo_normal): the dists preset's six, and unknown names, as many as the palette has colours; a family keeps
+    # its colour (PPO's variants PPO's blue, RPO's RPO's red) and its variants differ by line style
     dists = [f"{b}_{d}" for b in ("ppo", "rpo") for d in ("normal", "laplace", "gumbel")]
     named = [f"method{i}" for i in range(len(plot.PALETTE))] + ["ppo", "rpo"]
     same = {frozenset({"ppo", "ppo_normal"}), frozenset({"rpo", "rpo_normal"})}
     for methods in (dists, dists + ["ppo", "rpo", "rpo_anneal"], named):
         colors = plot.colors_of(methods)
-        pairs = {frozenset({m, n}) for m in methods for n in methods if m != n and colors[m] == colors[n]}
+        pairs = {frozenset({m, n}) for m in methods for n in methods
+                 if m != n and (colors[m], plot.line_style(m)) == (colors[n], plot.line_style(n))}
         assert pairs <= same, pairs
+    family = plot.colors_of(["ppo", "ppo_gumbel", "ppo_laplace", "rpo", "rpo_anneal", "rpo_laplace"])
+    assert {family[m] for m in ("ppo", "ppo_gumbel", "ppo_laplace")} == {"tab:blue"}
+    assert {family[m] for m in ("rpo", "rpo_anneal", "rpo_laplace")} == {"tab:red"}
+    assert len({plot.line_style(m) for m in ("rpo", "rpo_anneal", "rpo_laplace")}) == 3
+    assert len({plot.line_style(m) for m in ("ppo", "ppo_gumbel", "ppo_laplace")}) == 3
 
 
 def test_curves_are_drawn_only_where_every_seed_has_reached(tmp_path, monkeypatch):
@@ -261,8 +267,8 @@ def test_stopped_runs_are_marked_in_the_shared_legend_of_many_methods(tmp_path, 
     methods = ["ppo"] + [f"rpo_alpha{a:g}" for a in (0.01, 0.1, 0.5, 1, 3)] + ["rpo"]
     runs, progress = synthetic(methods, stopped={"rpo_alpha0.5"})
     plot.plot_curves(runs, "charts/episodic_return", "return", tmp_path / "r.png", 1, progress)
-    said = texts["r.png"]
-    assert "rpo_alpha0.5 (2; 1.0k of 8k steps)" in said and "rpo_alpha0.1 (2) |" in said, said
+    said = " ".join(texts["r.png"].split())  # the title is wrapped
+    assert "RPO (alpha 0.5), 2 seeds; 1.0k of 8k steps" in said and "RPO (alpha 0.1), 2 seeds |" in said, said
     assert plot.STOPPED in said
 
 
@@ -283,7 +289,7 @@ def test_stopped_runs_are_marked_in_the_coefficient_outputs(tmp_path, monkeypatc
             "rpo_alpha0.1": "", "rpo_alpha1": "1.0k of 8k steps"}
     plot.plot_coefficients(runs, rows, tmp_path / "coefficients.png", progress)
     said = texts["coefficients.png"]
-    assert said.count("1.0k of 8k steps") == 2 + 2 and "rpo (2) |" in said and plot.STOPPED in said, said
+    assert said.count("1.0k of 8k steps") == 2 + 2 and "RPO (alpha 0.5), 2 seeds |" in said and plot.STOPPED in said, said
     plot.write_coefficients(rows, tmp_path, {k: (v[0], v[1], "finished") for k, v in progress.items()})
     said = (tmp_path / "coefficients.md").read_text()  # finished runs: no note (the caption says what X is)
     assert "of 8k steps" not in said and plot.STOPPED not in said
@@ -550,3 +556,94 @@ def test_the_headline_return_is_the_mean_over_the_last_tenth_of_the_steps_a_run_
     md = (out / "table.md").read_text()
     assert "| T-v0 | 7.50 ± 3.54 (2) | 35.00 ± 14.14 (2; 600 of 1k steps) |" in md and plot.WINDOW in md
     assert "| T-v0 | rpo | 2 (2; 600 of 1k steps) | +27.50 | 4/4 |" in (out / "comparisons.md").read_text()
+
+
+def saved_figures(monkeypatch):
+    """{file name: the Figure} of each figure plot.py saves, to read its artists after it is closed."""
+    import matplotlib.figure
+
+    figures, savefig = {}, matplotlib.figure.Figure.savefig
+
+    def record(fig, path, **kwargs):
+        figures[Path(path).name] = fig
+        return savefig(fig, path, **kwargs)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", record)
+    return figures
+
+
+def test_curves_show_references_at_the_right_edge_clip_bands_and_mark_resumes(tmp_path, monkeypatch):
+    """returns.png: a --reference value (at 8M, beyond the 1,000 steps drawn) is a labelled marker at its panel's
+    right edge in its method's colour, inside the y-range; a DeepMind Control return band stays in [0, 1000] (a
+    task with no known range is not clipped); a run whose iterations' wall times jump marks the step it resumed at;
+    the legends use the paper's names."""
+    import matplotlib.colors
+    import pandas as pd
+
+    from benchmarks import plot
+
+    figures = saved_figures(monkeypatch)
+    dmc = "dm_control/walker-walk-v0"
+    runs = {(task, m): {s: {"charts/episodic_return": [(0, v), (1000, v)]} for s, v in enumerate(values, 1)}
+            for task in (dmc, "T-v0") for m, values in {"ppo": [100.0, 300.0], "rpo_anneal": [900.0, 1000.0]}.items()}
+    reference = tmp_path / "ref.csv"
+    reference.write_text(f"task,method,mean,std,seeds,steps,source\n{dmc},ppo,2500,10,10,8000000,CleanRL\n")
+    # 10 s iterations, a 610 s gap before 500 (a resume) and a 50 s one before 800 (a slow iteration, 5x, not one)
+    wall = {step: 1.7e9 + step / 10 + 600 * (step >= 500) + 40 * (step >= 800) for step in range(100, 1001, 100)}
+    iterations = pd.DataFrame([("r", dmc, "ppo", 2, step, t, 1.0) for step, t in wall.items()],
+                              columns=["run", "task", "method", "seed", "step", "wall_time", "losses/entropy"])
+    resumes = plot.resume_steps(plot.Data([], pd.DataFrame(), iterations))
+    assert resumes == {(dmc, "ppo", 2): [500]}
+    plot.plot_curves(runs, "charts/episodic_return", "return", tmp_path / "r.png", 1, None,
+                     plot.read_reference(reference), resumes)
+    other_ax, dmc_ax = figures["r.png"].axes  # by name: T-v0 first
+    marker, = [line for line in dmc_ax.lines if line.get_label() == "PPO: CleanRL, 8.0M final"]
+    right_edge = dmc_ax.transAxes.transform((1.0, 0.0))[0]  # in pixels, wherever the x-axis ends
+    assert list(marker.get_xdata()) == [0.92, 1.0] and marker.get_transform().transform((1.0, 0.0))[0] == right_edge
+    assert list(marker.get_ydata()) == [1000.0, 1000.0]  # 2,500 clipped to the task's range
+    assert matplotlib.colors.to_rgba(marker.get_color()) == matplotlib.colors.to_rgba(plot.COLORS["ppo"])
+    assert dmc_ax.get_ylim()[1] >= 1000 and dmc_ax.get_xlim() == (0, 1000)
+    assert not [line for line in other_ax.lines if "final" in line.get_label()]  # T-v0 has no reference
+    band_tops = [collection.get_paths()[0].vertices[:, 1].max() for collection in dmc_ax.collections]
+    assert max(band_tops) == 1000.0  # RPO-Annealing's 950 ± 35.4 cut at 1000
+    assert max(c.get_paths()[0].vertices[:, 1].max() for c in other_ax.collections) > 1000  # no range: not cut
+    ticks = [line for line in dmc_ax.lines if line.get_marker() == "|"]
+    assert [list(t.get_xdata()) for t in ticks] == [[500]]
+    labels = [t.get_text() for t in dmc_ax.get_legend().get_texts()]
+    assert labels == ["PPO, 2 seeds", "RPO-Annealing, 2 seeds", "PPO: CleanRL, 8.0M final",
+                      "a run resumed here (a gap in its iterations' wall times)"]
+    curves = {line.get_label(): line for line in dmc_ax.lines}  # RPO-Annealing: RPO's red, dashed
+    assert [(curves[k].get_color(), curves[k].get_linestyle()) for k in labels[:2]] == [("tab:blue", "-"),
+                                                                                        ("tab:red", "--")]
+    assert plot.ENTROPY_LABEL == "entropy (nats, summed over action dimensions)"
+
+
+def test_panels_are_sized_for_their_count_and_budgets(tmp_path, monkeypatch):
+    """One task: one small panel (the long title wrapped, not widening the canvas); two tasks of different budgets:
+    each its own x-range and budget in its title; 48 DeepMind Control tasks: 8 columns x 6 rows titled without
+    "dm_control/" and "-v0", one legend for the figure."""
+    from benchmarks import plot
+
+    figures = saved_figures(monkeypatch)
+
+    def runs_of(ends):
+        return {(task, m): {1: {"charts/episodic_return": [(0, 1.0), (end, 2.0)]}} for task, end in ends.items()
+                for m in ("ppo", "rpo")}
+
+    progress = {("T-v0", m, 1): (1000, 8000, "stopped_early") for m in ("ppo", "rpo")}
+    plot.plot_curves(runs_of({"T-v0": 1000}), "charts/episodic_return", "return", tmp_path / "one.png", 1, progress)
+    from PIL import Image
+
+    width, height = Image.open(tmp_path / "one.png").size
+    assert width <= 700 and height <= 600, (width, height)
+    plot.plot_curves(runs_of({"A-v0": 2_000_000, "B-v0": 1_000_000}), "charts/episodic_return", "return",
+                     tmp_path / "two.png", 1)
+    two = figures["two.png"].axes
+    assert [ax.get_xlim() for ax in two] == [(0, 2_000_000), (0, 1_000_000)]
+    assert [ax.get_title() for ax in two] == ["A-v0 (2.0M steps)", "B-v0 (1.0M steps)"]
+    tasks = [f"dm_control/task{i:02d}-v0" for i in range(48)]
+    plot.plot_curves(runs_of(dict.fromkeys(tasks, 1000)), "charts/episodic_return", "return", tmp_path / "48.png", 1)
+    axes = figures["48.png"].axes
+    assert axes[0].get_subplotspec().get_gridspec().get_geometry() == (6, 8)
+    assert [ax.get_title() for ax in axes] == [f"task{i:02d}" for i in range(48)]
+    assert len(figures["48.png"].legends) == 1 and not any(ax.get_legend() for ax in axes)
