@@ -342,9 +342,12 @@ def stopped_note(progress, task, method):
                if (t, m) == (task, method) and total and state != "finished"]
     if not stopped:
         return ""
-    total = max(total for _, total in stopped)
-    return f"{short(min(last for last, _ in stopped))} of {total / 1e6 if total >= 1e6 else total / 1e3:.3g}" \
-           f"{'M' if total >= 1e6 else 'k'} steps"
+    return f"{short(min(last for last, _ in stopped))} of {schedule_text(max(total for _, total in stopped))} steps"
+
+
+def schedule_text(total):
+    """A schedule's total steps: 8M, 100M, 1k."""
+    return f"{total / 1e6 if total >= 1e6 else total / 1e3:.3g}{'M' if total >= 1e6 else 'k'}"
 
 
 NO_WINDOW = "no seed logged an episode in its last tenth"
@@ -432,10 +435,14 @@ GRID_TASKS = 16  # more tasks than this: a grid of GRID_COLUMNS small panels, on
 GRID_COLUMNS = 8
 
 
+def range_key(task):
+    """The key of RETURN_RANGES that holds the task, or None."""
+    return next((key for key in RETURN_RANGES if task == key or key.endswith("/") and task.startswith(key)), None)
+
+
 def return_range(task):
     """The task's (low, high) return range of RETURN_RANGES, or None."""
-    return next((r for key, r in RETURN_RANGES.items() if task == key or key.endswith("/") and
-                 task.startswith(key)), None)
+    return RETURN_RANGES.get(range_key(task))
 
 
 def short_task(task):
@@ -551,17 +558,13 @@ def plot_curves(runs, tag, ylabel, path, smooth, progress=None, references=None,
         ax.grid(alpha=0.3)
         if grid:
             ax.tick_params(labelsize=6)
-            if ax in axes.flat[len(tasks) - cols:]:  # the bottom of its column: a figure's x-label would sit under
-                ax.set_xlabel("timesteps", fontsize=7)  # the legend
-        else:
-            ax.set_xlabel("timesteps")
-            ax.set_ylabel(ylabel)
+        if ax in axes.flat[len(tasks) - cols:]:  # the bottom of its column: a figure's x-label would sit under
+            ax.set_xlabel("timesteps", fontsize=7 if grid else 10)  # the legend
         if not one_legend:
             ax.legend(handles=ax.get_legend_handles_labels()[0] + [resumed] * panel_resumed, fontsize=7)
     for ax in axes.flat[len(tasks):]:
         ax.axis("off")
-    if grid:
-        fig.supylabel(ylabel, fontsize=9)
+    fig.supylabel(ylabel, fontsize=9 if grid else 10)  # one for the figure: a panel's own would crowd its neighbour
     if one_legend:
         handles = [line for line, _, _ in shared.values()] + list(published.values()) + [resumed] * any_resumed
         # each task's note: never a shorter finished run
@@ -828,23 +831,32 @@ def plot_coefficients(runs, rows, path, progress=None):
     plt.close(fig)
 
 
-def normalized_scores(runs, methods):
-    """{method: (runs x tasks) array} of normalized headline returns, the tasks every method ran and every run of
-    which has a return, each method's run count cut to its smallest over those tasks; and a sentence saying how they
-    were normalized."""
+def normalized_scores(runs, methods, at=None):
+    """{method: (runs x tasks) array} of normalized returns, the tasks every method ran, each method's run count cut
+    to its smallest over those tasks; and a sentence saying how they were normalized. The return is the headline
+    one (a task where a run has none is left out) or, `at` a step, each run's over (0.9 at, at] of the runs that
+    reached it (a task where a method has none is left out). A task of RETURN_RANGES is normalized by its range;
+    others min-max over every run of every method. And the normalization alone, in words (a figure's caption)."""
     ran = sorted(t for t in {t for t, _ in runs} if all((t, m) in runs for m in methods))
-    returns = {(t, m): np.array([headline_return(s) for _, s in sorted(runs[t, m].items())])
-               for t in ran for m in methods}
-    tasks = [t for t in ran if all(np.isfinite(returns[t, m]).all() for m in methods)]
+    if at is None:
+        returns = {(t, m): np.array([headline_return(s) for _, s in sorted(runs[t, m].items())])
+                   for t in ran for m in methods}
+        tasks = [t for t in ran if all(np.isfinite(returns[t, m]).all() for m in methods)]
+        why = "a run there logged no episode in its last tenth"
+    else:
+        returns = {(t, m): np.array([v for _, s in sorted(runs[t, m].items()) if last_step(s) >= at
+                                     and np.isfinite(v := window_return(s, at)[0])]) for t in ran for m in methods}
+        tasks = [t for t in ran if all(len(returns[t, m]) for m in methods)]
+        why = f"a method has no run that reached {short(at)} with an episode in (0.9 X, X]"
     if left := sorted(set(ran) - set(tasks)):
-        print(f"[plot] aggregates leave out {', '.join(left)}: a run there logged no episode in its last tenth",
+        print(f"[plot] aggregates{f' at {short(at)}' if at else ''} leave out {', '.join(left)}: {why}",
               file=sys.stderr)
     if not tasks:
-        return {}, tasks, ""
+        return {}, tasks, "", ""
     scores = {}
     for t in tasks:
-        if t.startswith("dm_control/"):  # DeepMind Control returns lie in [0, 1000]
-            low, high = 0.0, 1000.0
+        if return_range(t):
+            low, high = return_range(t)
         else:  # min-max over every run of every method in the table
             pooled = np.concatenate([returns[t, m] for m in methods])
             low, high = pooled.min(), pooled.max()
@@ -854,70 +866,192 @@ def normalized_scores(runs, methods):
     for m in methods:
         n = min(len(scores[t, m]) for t in tasks)
         matrices[m] = np.stack([scores[t, m][:n] for t in tasks], axis=1)
-    how = (f"normalized scores of the table's {RUN_WINDOW}: DeepMind Control returns / 1000; other tasks min-max "
-           f"normalized against every run of the methods in the table; tasks: {', '.join(tasks)}")
-    return matrices, tasks, how
+    statistic = RUN_WINDOW if at is None else (f"return at {short(at)}: each run's mean logged episodic return "
+                                               f"over ({0.9 * at:g}, {at:g}], of the runs that reached {at:g}")
+    normalized = normalization({range_key(t) for t in tasks})
+    return matrices, tasks, f"normalized scores of the {statistic}: {normalized}; tasks: {', '.join(tasks)}", \
+        normalized
 
 
-def aggregates(runs, methods, out, reps, progress=None):
-    try:
-        from rliable import library as rly
-        from rliable import metrics, plot_utils
-    except ImportError as e:
-        print(f"[plot] no aggregates: rliable is missing ({e}); fix: pip install -e '.[benchmarks]'", file=sys.stderr)
-        return None
-    plt = pyplot()
-    matrices, tasks, how = normalized_scores(runs, methods)
-    if not tasks:
-        print("[plot] no aggregates: no task was run by every method, with a return in every run", file=sys.stderr)
-        return None
+def normalization(keys):
+    """How scores were normalized, in words, of the RETURN_RANGES keys of the tasks (None: a task of none)."""
+    words = [f"{'DeepMind Control' if key == 'dm_control/' else key} return / {RETURN_RANGES[key][1]:g}"
+             if RETURN_RANGES[key][0] == 0 else f"{key} (return - {RETURN_RANGES[key][0]:g}) / "
+             f"{RETURN_RANGES[key][1] - RETURN_RANGES[key][0]:g}" for key in sorted(keys - {None})]
+    return "; ".join(words + ["other tasks min-max over every run of the methods"] * (None in keys))
+
+
+def improvement_pairs(methods):
+    """The probability-of-improvement pairs (better, worse): RPO over each other method, each other RPO variant
+    over PPO (figure 11's alpha 0.01, figure 4's annealing), each `rpo_<dist>` over its `ppo_<dist>`."""
+    ppo, rpo = ppo_and_rpo(methods)
+    pairs = [(rpo, m) for m in methods if m != rpo] if rpo in methods else []
+    pairs += [(m, ppo) for m in methods if ppo in methods and m.startswith("rpo") and m != rpo]
+    pairs += [(p, b) for b, p in perturbed_pairs(methods)]
+    return list(dict.fromkeys(pairs))
+
+
+def aggregate_rows(rly, metrics, matrices, methods, reps):
+    """[(method or "better > worse", metric, estimate, ci low, ci high)]: rliable's IQM, mean and optimality gap
+    of each method's scores and P(improvement) of each improvement_pairs pair, with 95% stratified-bootstrap
+    intervals of `reps` resamples; the same numbers on every call."""
     # the same intervals on every run of plot.py: rliable 1.2's bootstraps draw their resamples from numpy's global
     # generator (np.random.choice), whatever random_state they are given
     rng = np.random.RandomState(0)
     np.random.seed(0)
     warnings.filterwarnings("ignore", "random_state is deprecated", FutureWarning)  # arch's, inside rliable
 
-    def iqm_and_mean(scores):
-        return np.array([metrics.aggregate_iqm(scores), metrics.aggregate_mean(scores)])
+    def scores(matrix):
+        return np.array([metrics.aggregate_iqm(matrix), metrics.aggregate_mean(matrix),
+                         metrics.aggregate_optimality_gap(matrix)])
 
-    point, interval = bootstrap(rly, matrices, iqm_and_mean, reps, rng, "IQM and mean", "method")
+    point, interval = bootstrap(rly, matrices, scores, reps, rng, "IQM, mean and optimality gap", "method")
     rows = [(m, name, point[m][i], interval[m][0][i], interval[m][1][i])
-            for m in methods for i, name in enumerate(["IQM", "mean"])]
-    rpo = ppo_and_rpo(methods)[1]
-    pairs = {f"{rpo},{m}": (matrices[rpo], matrices[m]) for m in methods if m != rpo} if rpo in methods else {}
-    # figure 5: each perturbed distribution over its own base too (rpo_laplace over ppo_laplace)
-    pairs.update({f"{p},{b}": (matrices[p], matrices[b]) for b, p in perturbed_pairs(methods) if p != rpo})
+            for m in methods for i, name in enumerate(SCORE_METRICS)]
+    pairs = {f"{a},{b}": (matrices[a], matrices[b]) for a, b in improvement_pairs(methods)}
     if pairs:
         p_point, p_interval = bootstrap(rly, pairs, metrics.probability_of_improvement, reps, rng, "P(improvement)",
                                          "pair")
         rows += [(pair.replace(",", " > "), "P(improvement)", float(p_point[pair]), *p_interval[pair].reshape(2))
                  for pair in pairs]
-    with open(out / "aggregates.csv", "w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(["method", "metric", "estimate", "ci95_low", "ci95_high"])
-        writer.writerows([(m, k, f"{v:.4f}", f"{lo:.4f}", f"{hi:.4f}") for m, k, v, lo, hi in rows])  # see .md
-    runs_per = ", ".join(f"{m} {matrices[m].shape[0]}" for m in methods)
-    lines = [f"_{how}; runs per method: {runs_per}; 95% stratified-bootstrap intervals ({reps} resamples)_", "",
-             "| method | metric | estimate | 95% interval |", "|---|---|---|---|"]
-    one = {m for m in methods if matrices[m].shape[0] == 1}  # one run a task: every resample is the same
-    alone = [m in one or k == "P(improvement)" and {rpo, m.split(" > ")[-1]} & one for m, k, *_ in rows]
-    lines += [f"| {m} | {k} | {v:.3f} | {'1 seed, no interval' if a else f'[{lo:.3f}, {hi:.3f}]'} |"
-              for (m, k, v, lo, hi), a in zip(rows, alone)]
-    notes = sorted({n for t in tasks for m in methods if (n := stopped_note(progress or {}, t, m))})
-    if notes:
-        lines[0] = lines[0][:-1] + f"; runs stopped early ({', '.join(notes)}): {STOPPED}_"
-    (out / "aggregates.md").write_text("\n".join(lines) + "\n")
+    return rows
 
-    fig, _ = plot_utils.plot_interval_estimates(point, interval, metric_names=["IQM", "Mean"], algorithms=methods,
-                                                colors=colors_of(methods), xlabel="normalized score",
-                                                subfigure_width=4.0, xlabel_y_coordinate=-0.3)
-    fig.savefig(out / "aggregates.png", dpi=110, bbox_inches="tight")
+
+SCORE_METRICS = ["IQM", "mean", "optimality gap"]
+
+
+def aggregate_caption(matrices, tasks, progress, at=None):
+    """The line a figure of aggregates states: its budget (the step its runs reached or `at`, of their schedule),
+    tasks, seeds and normalization."""
+    keys = [k for k in progress if k[0] in tasks and k[1] in matrices]
+    lasts = [progress[k][0] for k in keys]
+    totals = sorted({progress[k][1] for k in keys if progress[k][1]})
+    reached = f"at {short(at)}" if at else \
+        f"runs reached {' to '.join(dict.fromkeys([short(min(lasts)), short(max(lasts))]))}" if lasts else "runs"
+    of = f" of {' / '.join(schedule_text(t) for t in totals)} steps" if totals else " steps" * bool(at or lasts)
+    seeds = sorted({m.shape[0] for m in matrices.values()})
+    seed_text = (f"{seeds[0]} seed{'s' * (seeds[0] != 1)} a task" if len(seeds) == 1 else
+                 "seeds a task: " + ", ".join(f"{display_name(m)} {v.shape[0]}" for m, v in matrices.items()))
+    return f"{len(tasks)} task{'s' * (len(tasks) != 1)}; {reached}{of}; {seed_text}"
+
+
+def aggregates(runs, methods, out, reps, progress=None, at=None):
+    """aggregates.md/.csv/.png and improvement.png of the headline return; `at` a list of steps: aggregates_at.md,
+    .csv and .png of each run's return at each step instead (issue 46's 0.5M and 1M), each step's bootstrap
+    seeded alike."""
+    try:
+        from rliable import library as rly
+        from rliable import metrics
+    except ImportError as e:
+        print(f"[plot] no aggregates: rliable is missing ({e}); fix: pip install -e '.[benchmarks]'", file=sys.stderr)
+        return None
+    groups = []  # (step or None, rows, caption, how, matrices)
+    for step in at or [None]:
+        matrices, tasks, how, normalized = normalized_scores(runs, methods, step)
+        if not tasks:
+            print(f"[plot] no aggregates{f' at {short(step)}' if step else ''}: no task was run by every method, "
+                  "with a return in every run", file=sys.stderr)
+            continue
+        if step:
+            print(f"[plot] aggregates at {short(step)}", file=sys.stderr, flush=True)
+        rows = aggregate_rows(rly, metrics, matrices, methods, reps)
+        caption = f"{aggregate_caption(matrices, tasks, progress or {}, step)}; {normalized}"
+        groups.append((step, rows, caption, how, matrices, tasks))
+    if not groups:
+        return None
+    name = "aggregates_at" if at else "aggregates"
+    with open(out / f"{name}.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["step"] * bool(at) + ["method", "metric", "estimate", "ci95_low", "ci95_high"])
+        writer.writerows([[step] * bool(at) + [m, k, f"{v:.4f}", f"{lo:.4f}", f"{hi:.4f}"]  # see .md
+                          for step, rows, *_ in groups for m, k, v, lo, hi in rows])
+    lines = []
+    for step, rows, caption, how, matrices, tasks in groups:
+        runs_per = ", ".join(f"{m} {matrices[m].shape[0]}" for m in methods)
+        notes = sorted({n for t in tasks for m in methods if (n := stopped_note(progress or {}, t, m))})
+        stopped = f"; runs stopped early ({', '.join(notes)}): {STOPPED}" if notes and not step else ""
+        if step:
+            lines += [f"## at {short(step)} steps", ""]
+        lines += [f"_{how}; runs per method: {runs_per}; 95% stratified-bootstrap intervals ({reps} resamples)"
+                  f"{stopped}_", "", "| method | metric | estimate | 95% interval |", "|---|---|---|---|"]
+        one = {m for m in methods if matrices[m].shape[0] == 1}  # one run a task: every resample is the same
+        alone = [m in one or k == "P(improvement)" and set(m.split(" > ")) & one for m, k, *_ in rows]
+        lines += [f"| {m} | {k} | {v:.3f} | {'1 seed, no interval' if a else f'[{lo:.3f}, {hi:.3f}]'} |"
+                  for (m, k, v, lo, hi), a in zip(rows, alone)]
+        lines.append("")
+    (out / f"{name}.md").write_text("\n".join(lines).rstrip() + "\n")
+    plot_aggregates(groups, methods, out / f"{name}.png", reps)
+    if not at and improvement_pairs(methods):
+        plot_improvement(groups[0], out / "improvement.png", reps)
+    return "\n".join(lines).rstrip()
+
+
+def plot_aggregates(groups, methods, path, reps):
+    """IQM, mean and optimality gap with their intervals, a row of three panels for each group (a step of
+    --aggregate-at, or the headline), each titled with its caption."""
+    plt = pyplot()
+    colors = colors_of(methods)
+    fig = plt.figure(figsize=(10, (0.9 + 0.32 * len(methods)) * len(groups) + 0.5), layout="constrained")
+    for row, (step, rows, caption, _, matrices, _) in zip(fig.subfigures(len(groups), 1, squeeze=False)[:, 0],
+                                                         groups):
+        axes = row.subplots(1, len(SCORE_METRICS), sharey=True)
+        for ax, metric in zip(axes, SCORE_METRICS):
+            for y, method in enumerate(methods[::-1]):  # the first method on top
+                _, _, v, lo, hi = next(r for r in rows if r[:2] == (method, metric))
+                ax.plot([lo, hi], [y, y], color=colors[method], lw=6, alpha=0.5, solid_capstyle="butt")
+                ax.plot([v], [y], color="k", marker="|", ms=12, mew=2)
+            ax.margins(x=0.1)
+            for y, method in enumerate(methods[::-1]):
+                if matrices[method].shape[0] == 1:  # every resample the same
+                    note_no_interval(ax, next(r for r in rows if r[:2] == (method, metric))[2], y)
+            ax.set_title(metric + " (lower is better)" * (metric == "optimality gap"), fontsize=9)
+            ax.set_yticks(range(len(methods)), [display_name(m) for m in methods[::-1]], fontsize=8)
+            ax.set_ylim(-0.6, len(methods) - 0.4)
+            ax.grid(axis="x", alpha=0.3)
+            ax.tick_params(axis="x", labelsize=8)
+        row.supxlabel("normalized score", fontsize=9)
+        row.suptitle(textwrap.fill(caption, 130), fontsize=8)
+    fig.suptitle(f"rliable's aggregates: point estimate (black) and 95% stratified-bootstrap interval ({reps} "
+                 "resamples)", fontsize=10)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
-    if pairs:
-        ax = plot_utils.plot_probability_of_improvement(p_point, p_interval, figsize=(4, 0.6 + 0.5 * len(pairs)))
-        ax.figure.savefig(out / "improvement.png", dpi=110, bbox_inches="tight")
-        plt.close(ax.figure)
-    return "\n".join(lines)
+
+
+def note_no_interval(ax, x, y):
+    """"1 seed, no interval" beside a point, on the side of the panel with room for it."""
+    low, high = ax.get_xlim()
+    right = x > (low + high) / 2
+    ax.annotate("1 seed, no interval", (x, y), xytext=(-6 if right else 6, 5), textcoords="offset points",
+                fontsize=7, ha="right" if right else "left")
+
+
+def plot_improvement(group, path, reps):
+    """P(better > worse) of each pair on a fixed [0, 1] axis (0.5: neither), its interval as a bar; a pair of one
+    seed a task is a point that says it has no interval."""
+    plt = pyplot()
+    _, rows, caption, _, matrices, _ = group
+    pairs = [r for r in rows if r[1] == "P(improvement)"][::-1]  # the first pair on top
+    fig, ax = plt.subplots(figsize=(6.5, 1.3 + 0.4 * len(pairs)), layout="constrained")
+    colors = colors_of(list(matrices))
+    for y, (pair, _, v, lo, hi) in enumerate(pairs):
+        better, worse = pair.split(" > ")
+        if min(matrices[better].shape[0], matrices[worse].shape[0]) > 1:  # else no interval, said below
+            ax.plot([lo, hi], [y, y], color=colors[better], lw=6, alpha=0.5, solid_capstyle="butt")
+        ax.plot([v], [y], color=colors[better], marker="o", ms=7, mec="k")
+    ax.axvline(0.5, color="0.5", ls="--", lw=1)
+    ax.set_xlim(-0.03, 1.03)  # the probabilities' whole range, always: a point at 0 or 1 off the spines
+    for y, (pair, _, v, *_) in enumerate(pairs):
+        if min(matrices[m].shape[0] for m in pair.split(" > ")) == 1:
+            note_no_interval(ax, v, y)
+    ax.set_xticks(np.linspace(0, 1, 6))
+    ax.set_ylim(-0.6, len(pairs) - 0.4)
+    ax.set_yticks(range(len(pairs)), [f"P({display_name(p.split(' > ')[0])} > {display_name(p.split(' > ')[1])})"
+                                      for p, *_ in pairs], fontsize=8)
+    ax.set_xlabel("probability of improvement (0.5: neither)")
+    ax.grid(axis="x", alpha=0.3)
+    fig.suptitle(textwrap.fill(f"{caption}; 95% stratified-bootstrap intervals ({reps} resamples)", 95), fontsize=8)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def bootstrap(rly, scores, func, reps, rng, what, unit):
@@ -940,7 +1074,8 @@ def is_plot_output(name):
     if name.startswith("comparisons") and name.endswith((".md", ".csv")):
         return True
     return name in {*DATA_FILES, "returns.png", "entropy.png", "improvement.png", "runs.csv", "table.md", "table.csv",
-                    "at_steps.md", "at_steps.csv", "aggregates.md", "aggregates.csv", "aggregates.png",
+                    "at_steps.md", "at_steps.csv", "aggregates_at.md", "aggregates_at.csv", "aggregates_at.png",
+                    "aggregates.md", "aggregates.csv", "aggregates.png",
                     "coefficients.md", "coefficients.csv", "coefficients.png"}
 
 
@@ -959,11 +1094,15 @@ def main(argv=None):
     parser.add_argument("--at", nargs="+", type=float, default=[], metavar="STEP",
                         help="also tabulate the return at these steps (at_steps.md: each run's mean over the last "
                         "tenth of the steps up to each), to read against a published curve")
+    parser.add_argument("--aggregate-at", nargs="+", type=float, default=[], metavar="STEP",
+                        help="also the aggregates (IQM, mean, optimality gap, P(improvement)) of each run's return at "
+                        "these steps (its mean over (0.9 X, X]): aggregates_at.md, .csv and .png")
     args = parser.parse_args(argv)
     if (args.runs is None) == (args.data is None):
         parser.error("give either RUNS (a folder of runs) or --data FOLDER (a plot.py output's data), not both")
-    if any(x <= 0 for x in args.at):
-        parser.error(f"--at takes steps above 0 (got {' '.join(f'{x:g}' for x in args.at)})")
+    for flag, steps in (("--at", args.at), ("--aggregate-at", args.aggregate_at)):
+        if any(x <= 0 for x in steps):
+            parser.error(f"{flag} takes steps above 0 (got {' '.join(f'{x:g}' for x in steps)})")
     reference = read_reference(args.reference) if args.reference else None
     data, files = load(args.data or args.runs, args.data is not None, args.env_ids, args.methods)
     runs, progress = runs_of(data)
@@ -1001,10 +1140,10 @@ def main(argv=None):
     if args.at and (at_rows := at_steps_rows(runs, [int(x) for x in args.at])):
         print()
         print(write_at_steps(at_rows, out))
-    summary = aggregates(runs, methods, out, args.reps, progress)
-    if summary:
-        print()
-        print(summary)
+    for at in ([], [int(x) for x in args.aggregate_at]) if args.aggregate_at else ([],):
+        if summary := aggregates(runs, methods, out, args.reps, progress, at):
+            print()
+            print(summary)
     written = sorted(p.name for p in out.iterdir() if before.get(p.name) != p.stat().st_mtime_ns)
     print(f"\n[plot] wrote {', '.join(written)} to {out}")
     # a file of an earlier run with other options (at_steps.md without --at now) would pass for this run's

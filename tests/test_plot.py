@@ -398,7 +398,8 @@ def test_comparisons_against_ppo_are_an_exact_permutation_test(tmp_path, monkeyp
     dists = runs_of({"ppo": [1, 2, 3], "rpo": [2, 3, 4], "ppo_laplace": [7, 8, 9], "rpo_laplace": [4, 5, 6]})
     md = plot.aggregates(dists, plot.method_order(dists), tmp_path, 200)
     assert "| rpo_laplace > ppo_laplace | P(improvement) | 0.000 |" in md and "| rpo > ppo |" in md
-    assert md.count("P(improvement)") == 4  # rpo over its 3 others, rpo_laplace over ppo_laplace
+    # rpo over its 3 others, rpo_laplace over ppo_laplace and (every RPO variant) over ppo
+    assert md.count("P(improvement)") == 5 and "| rpo_laplace > ppo | P(improvement) |" in md
 
 
 def test_the_return_at_a_step_is_the_mean_over_its_last_tenth_of_the_seeds_that_reached_it(tmp_path):
@@ -473,7 +474,8 @@ def test_every_table_is_rebuilt_byte_for_byte_from_the_exported_data_alone(tmp_p
     synthetic_folder(runs)
     reference = tmp_path / "reference.csv"
     reference.write_text("task,method,mean,std,seeds,steps,source\nT-v0,ppo,100,10,10,8000000,Pub\n")
-    options = ["--reps", "100", "--at", "500", "1000", "--smooth", "2", "--reference", str(reference)]
+    options = ["--reps", "100", "--at", "500", "1000", "--smooth", "2", "--reference", str(reference),
+               "--aggregate-at", "500"]
     for out in ("a", "b"):
         assert plot.main([str(runs), "--out", str(tmp_path / out), *options]) == 0
     one_figure = ["--methods", "ppo", "rpo", "--env-ids", "T-v0", "--reps", "100"]  # of a folder several share
@@ -484,7 +486,8 @@ def test_every_table_is_rebuilt_byte_for_byte_from_the_exported_data_alone(tmp_p
 
     exported = contents("a")
     assert {"episodes.csv.gz", "iterations.csv.gz", "runs.csv", "table.md", "table.csv", "comparisons.md",
-            "coefficients.csv", "at_steps.csv", "aggregates.csv", "returns.png", "aggregates.png"} <= set(exported)
+            "coefficients.csv", "at_steps.csv", "aggregates.csv", "returns.png", "aggregates.png",
+            "aggregates_at.md", "aggregates_at.png"} <= set(exported)
     assert contents("b") == exported  # two exports: the same bytes
     # as logged: T-v0 ppo seed 1's episodes, the two at step 350 in their order, and every iteration's scalars
     episodes = pd_read(exported["episodes.csv.gz"])
@@ -647,3 +650,93 @@ def test_panels_are_sized_for_their_count_and_budgets(tmp_path, monkeypatch):
     assert axes[0].get_subplotspec().get_gridspec().get_geometry() == (6, 8)
     assert [ax.get_title() for ax in axes] == [f"task{i:02d}" for i in range(48)]
     assert len(figures["48.png"].legends) == 1 and not any(ax.get_legend() for ax in axes)
+
+
+def dmc_runs(returns, end=1000):
+    """Runs of {method: [per-seed return]} on two DeepMind Control tasks (the second's returns halved), one episode
+    at each 100 steps to `end` of the seed's return, and their progress: stopped at `end` of an 8k schedule."""
+    tasks = ["dm_control/a-v0", "dm_control/b-v0"]
+    runs = {(t, m): {s: {"charts/episodic_return": [(x, v / (1 + i)) for x in range(100, end + 1, 100)]}
+                     for s, v in enumerate(values, 1)} for i, t in enumerate(tasks) for m, values in returns.items()}
+    progress = {(t, m, s): (end, 8000, "stopped_early") for (t, m), seeds in runs.items() for s in seeds}
+    return runs, progress
+
+
+def test_aggregates_at_steps_are_rliables_of_each_runs_window_there(tmp_path, monkeypatch):
+    """--aggregate-at: at each step X, IQM, mean and optimality gap of each run's mean return over (0.9 X, X]
+    normalized by 1000 (DeepMind Control), and P(RPO > PPO), with intervals; the same files on a second call; a run
+    that did not reach X does not count. The ordinary aggregates have the optimality gap too."""
+    from benchmarks import plot
+
+    figures = saved_figures(monkeypatch)
+    runs, progress = dmc_runs({"ppo": [200.0, 400.0], "rpo": [600.0, 500.0]})
+    # seed 2 of rpo changes after 500: (450, 500] holds 500, (900, 1000] 800
+    for task, divisor in (("dm_control/a-v0", 1), ("dm_control/b-v0", 2)):
+        runs[task, "rpo"][2]["charts/episodic_return"] = [(x, (500.0 if x <= 500 else 800.0) / divisor)
+                                                          for x in range(100, 1001, 100)]
+    runs["dm_control/a-v0", "ppo"][3] = {"charts/episodic_return": [(100, 999.0)]}  # did not reach 500
+    progress["dm_control/a-v0", "ppo", 3] = (100, 8000, "stopped_early")
+    texts = []
+    for out in ("one", "two"):
+        (tmp_path / out).mkdir()
+        md = plot.aggregates(runs, ["ppo", "rpo"], tmp_path / out, 200, progress, at=[500, 1000])
+        texts.append({p.name: p.read_bytes() for p in (tmp_path / out).iterdir()})
+    assert texts[0] == texts[1] and set(texts[0]) == {"aggregates_at.md", "aggregates_at.csv", "aggregates_at.png"}
+    with open(tmp_path / "one" / "aggregates_at.csv") as f:
+        rows = {(int(r["step"]), r["method"], r["metric"]): r for r in csv.DictReader(f)}
+    scores = {(500, "rpo"): [0.6, 0.5, 0.3, 0.25], (1000, "rpo"): [0.6, 0.8, 0.3, 0.4],
+              (500, "ppo"): [0.2, 0.4, 0.1, 0.2]}
+    for (step, method), values in scores.items():
+        assert float(rows[step, method, "mean"]["estimate"]) == pytest.approx(np.mean(values), abs=1e-4)
+        assert float(rows[step, method, "optimality gap"]["estimate"]) == pytest.approx(1 - np.mean(values), abs=1e-4)
+        low, high = (float(rows[step, method, "mean"][k]) for k in ("ci95_low", "ci95_high"))
+        assert low < np.mean(values) < high
+    assert float(rows[500, "rpo > ppo", "P(improvement)"]["estimate"]) == 1.0
+    assert "## at 500 steps" in md and "## at 1.0k steps" in md and "(450, 500]" in md
+    said = " ".join(t.get_text() for t in figures["aggregates_at.png"].findobj(plt_text()))
+    assert "2 tasks; at 500 of 8k steps; 2 seeds a task; DeepMind Control return / 1000" in " ".join(said.split())
+    (tmp_path / "plain").mkdir()
+    plot.aggregates(runs, ["ppo", "rpo"], tmp_path / "plain", 200, progress)
+    assert "| rpo | optimality gap |" in (tmp_path / "plain" / "aggregates.md").read_text()
+
+
+def plt_text():
+    import matplotlib.text
+
+    return matplotlib.text.Text
+
+
+def test_aggregate_figures_state_their_budget_and_keep_labels_apart(tmp_path, monkeypatch):
+    """aggregates.png and improvement.png state budget, seeds and normalization; their x-labels overprint no tick
+    label; improvement.png puts every RPO variant against PPO and draws one seed's single comparison on the whole
+    [0, 1] axis of a probability."""
+    import matplotlib.text
+
+    from benchmarks import plot
+
+    figures = saved_figures(monkeypatch)
+    runs, progress = dmc_runs({"ppo": [200.0, 400.0], "rpo_alpha0.01": [300.0, 250.0], "rpo": [600.0, 500.0]})
+    plot.aggregates(runs, plot.method_order(runs), tmp_path, 200, progress)
+    for name in ("aggregates.png", "improvement.png"):
+        fig = figures[name]
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+        FigureCanvasAgg(fig).draw()  # laid out again as saved: pyplot's close took its canvas
+        renderer = fig.canvas.get_renderer()
+        said = " ".join(" ".join(t.get_text() for t in fig.findobj(matplotlib.text.Text)).split())
+        assert "2 tasks; runs reached 1.0k of 8k steps; 2 seeds a task; DeepMind Control return / 1000" in said, said
+        ticks = [label.get_window_extent(renderer) for ax in fig.axes for label in ax.get_xticklabels()
+                 if label.get_text()]
+        xlabels = [t for t in fig.findobj(matplotlib.text.Text)
+                   if t.get_text() in ("normalized score", "probability of improvement (0.5: neither)")]
+        assert ticks and xlabels
+        assert not any(x.get_window_extent(renderer).overlaps(tick) for x in xlabels for tick in ticks)
+    improvement, = figures["improvement.png"].axes
+    assert [t.get_text() for t in improvement.get_yticklabels()][::-1] == [
+        "P(RPO (alpha 0.5) > PPO)", "P(RPO (alpha 0.5) > RPO (alpha 0.01))", "P(RPO (alpha 0.01) > PPO)"]
+    one_seed, progress = dmc_runs({"ppo": [200.0], "rpo": [600.0]})
+    plot.aggregates(one_seed, ["ppo", "rpo"], tmp_path, 200, progress)
+    improvement, = figures["improvement.png"].axes
+    low, high = improvement.get_xlim()
+    assert low <= 0 and high >= 1 and high - low < 1.1  # not 0.95-1.05 around its one point
+    assert "1 seed, no interval" in [t.get_text() for t in improvement.texts]
