@@ -1,6 +1,7 @@
 """Turn a folder of runs into the paper's figures and tables, and the per-run data they are computed from.
 
     python benchmarks/plot.py RUNS --out OUT [--smooth 10] [--env-ids ...] [--methods ...] [--reference CSV] [--at X]
+                              [--aggregate-at X ...]
     python benchmarks/plot.py --data OUT --out OUT2 [the same options]   # the same outputs, from OUT's data alone
 
 Reads the TensorBoard event files under RUNS (tensorboard's own reader), one run per folder named
@@ -18,10 +19,18 @@ data:
 - `runs.csv`'s first columns: run, task, method, seed and status.json's total_timesteps, stop_after and state.
 Values are float32 as TensorBoard stores them, written `%.9g`; rows sorted by task, method, seed, step; gzip with
 no time stamp, so a rebuild writes the same bytes. Writes into OUT besides:
-- `returns.png`, `entropy.png`: `charts/episodic_return` and `losses/entropy` against timesteps, one
-  panel per task, mean over seeds with a band of one sample standard deviation (ddof 1, as the table's),
-  each method in a fixed colour, and a sweep's coefficients (`..._ent<c>`, `..._alpha<a>`) in colours
-  ordered by value;
+- `returns.png`, `entropy.png`: `charts/episodic_return` and `losses/entropy` (nats, summed over action
+  dimensions) against timesteps, one panel per task, each its own x-range (0 to the furthest step its runs
+  reached, said in its title when panels differ), mean over seeds with a band of one sample standard deviation
+  (ddof 1, as the table's; a return band clipped to the task's range in RETURN_RANGES: DeepMind Control [0, 1000],
+  IsaacGym Cartpole [0, 500]). Legends use the paper's names (`display_name`: "RPO (alpha 0.5)", "RPO-Annealing",
+  "PPO + Laplace"); a method family keeps one colour (PPO's blue, RPO's red) and its variants a line style, a
+  sweep's coefficients (`..._ent<c>`, `..._alpha<a>`) take colours ordered by value. With `--reference`, each
+  published final return of a method drawn is a short band (mean ± std) with a marker at its panel's right edge,
+  "PPO: CleanRL, 8.0M final" in the legend. A tick at a panel's bottom marks where a run resumed (an iteration's
+  wall time RESUME_GAP times its run's median and at least RESUME_SECONDS). One or two tasks get panels of their
+  own size; more than GRID_TASKS a grid of GRID_COLUMNS small panels titled without "dm_control/" and "-v0", and
+  one legend below;
 - `table.md`, `table.csv`: the return per task and method, Table-3 style: each run's mean episodic return over the
   last tenth of its steps, (0.9 X, X], X the step the run reached (its last logged step of any tag: its last
   iteration's), mean ± std over seeds (see WINDOW; a run with no episode there counts for none); table.csv also the
@@ -39,11 +48,17 @@ no time stamp, so a rebuild writes the same bytes. Writes into OUT besides:
   the means, the share of seed pairs the method wins and an exact permutation test's p-value;
 - `comparisons-ppo_<dist>.md`, `.csv`, for each `ppo_<dist>` with its `rpo_<dist>` (figure 5's Laplace and
   Gumbel): the perturbed distribution against its own base, the same way;
-- `aggregates.md`, `aggregates.csv`, `aggregates.png`, `improvement.png`: rliable's IQM and mean of
-  normalized scores of the table's return with 95% stratified-bootstrap intervals, and the probability that RPO
-  improves on each other method, and each `rpo_<dist>` on its `ppo_<dist>` (needs the `benchmarks` extra's
-  rliable; a line on stderr for each bootstrap, a progress bar on a terminal);
-- `at_steps.md`, `at_steps.csv`, with `--at X ...`: the same statistic at each step X, over the seeds that reached it.
+- `aggregates.md`, `aggregates.csv`, `aggregates.png`, `improvement.png`: rliable's IQM, mean and optimality gap
+  of normalized scores of the table's return (a task of RETURN_RANGES by its range, DeepMind Control's / 1000;
+  others min-max over every run) with 95% stratified-bootstrap intervals (seeded: the same every run), and the
+  probability that RPO improves on each other method, each other RPO variant on PPO and each `rpo_<dist>` on its
+  `ppo_<dist>` (needs the `benchmarks` extra's rliable; a line on stderr for each bootstrap, a progress bar on a
+  terminal). Each figure states its budget ("runs reached 1.0M of 8M steps"), seeds and normalization;
+  improvement.png's axis is always [0, 1];
+- `at_steps.md`, `at_steps.csv`, with `--at X ...`: the same statistic at each step X, over the seeds that reached it;
+- `aggregates_at.md`, `aggregates_at.csv`, `aggregates_at.png`, with `--aggregate-at X ...`: the aggregates of each
+  run's return at each step X (its mean over (0.9 X, X], of the runs that reached X), a section and a row of
+  panels per step.
 With `--reference FILE`, a CSV of published final returns (columns task, method, mean, std, seeds, steps,
 source), table.md gets a column for each method, source and step count of it, `method: source, steps`, right after
 the method's own (several rows of one task there: one cell, " / " between them).
@@ -802,7 +817,7 @@ def plot_coefficients(runs, rows, path, progress=None):
         mine = [r for r in rows if (r[0], r[1]) == (family, task)]
         values = np.array([r[3] for r in mine])
         for ax, mean_at, std_at, ylabel, final in ((ret_ax, 5, 6, "return over the last tenth", headline_return),
-                                                   (ent_ax, 7, 8, f"final {ENTROPY_LABEL}", final_entropy)):
+                                                   (ent_ax, 7, 8, "final " + ENTROPY_LABEL.replace(" (", "\n("), final_entropy)):
             ax.plot(values, [r[mean_at] for r in mine], color="0.5", lw=1, zorder=1)
             for r in mine:
                 ax.errorbar(r[3], r[mean_at], yerr=r[std_at], fmt="o", color=colors[r[2]], capsize=3, zorder=2)
