@@ -554,10 +554,10 @@ def plot_curves(runs, tag, ylabel, path, smooth, progress=None, references=None,
                             color=colors[method], alpha=0.2, lw=0)
             _, most, notes = shared.get(method, (None, 0, set()))
             shared[method] = (line, max(len(curves), most), notes | {note} - {""})
-            steps = sorted(x for seed in seeds for x in (resumes or {}).get((task, method, seed), []))
-            if steps:  # x in data, y at the panel's bottom edge
+            resumed_at = sorted(x for seed in seeds for x in (resumes or {}).get((task, method, seed), []))
+            if resumed_at:  # x in data, y at the panel's bottom edge
                 at_bottom = matplotlib.transforms.blended_transform_factory(ax.transData, ax.transAxes)
-                ax.plot(steps, [0.0] * len(steps), transform=at_bottom, color=colors[method], ls="none", marker="|",
+                ax.plot(resumed_at, [0.0] * len(resumed_at), transform=at_bottom, color=colors[method], ls="none", marker="|",
                         ms=10, mew=1.5, clip_on=False)
                 panel_resumed = any_resumed = True
         for method, source, steps, cells in references or []:
@@ -816,8 +816,9 @@ def plot_coefficients(runs, rows, path, progress=None):
     for (family, task), (ret_ax, ent_ax) in zip(panels, axes):
         mine = [r for r in rows if (r[0], r[1]) == (family, task)]
         values = np.array([r[3] for r in mine])
+        entropy_label = "final " + ENTROPY_LABEL.replace(" (", "\n(")  # on two lines: it is longer than a panel
         for ax, mean_at, std_at, ylabel, final in ((ret_ax, 5, 6, "return over the last tenth", headline_return),
-                                                   (ent_ax, 7, 8, "final " + ENTROPY_LABEL.replace(" (", "\n("), final_entropy)):
+                                                   (ent_ax, 7, 8, entropy_label, final_entropy)):
             ax.plot(values, [r[mean_at] for r in mine], color="0.5", lw=1, zorder=1)
             for r in mine:
                 ax.errorbar(r[3], r[mean_at], yerr=r[std_at], fmt="o", color=colors[r[2]], capsize=3, zorder=2)
@@ -906,6 +907,9 @@ def improvement_pairs(methods):
     return list(dict.fromkeys(pairs))
 
 
+SCORE_METRICS = ["IQM", "mean", "optimality gap"]  # of each method's scores, in aggregate_rows' order
+
+
 def aggregate_rows(rly, metrics, matrices, methods, reps):
     """[(method or "better > worse", metric, estimate, ci low, ci high)]: rliable's IQM, mean and optimality gap
     of each method's scores and P(improvement) of each improvement_pairs pair, with 95% stratified-bootstrap
@@ -932,22 +936,22 @@ def aggregate_rows(rly, metrics, matrices, methods, reps):
     return rows
 
 
-SCORE_METRICS = ["IQM", "mean", "optimality gap"]
-
-
-def aggregate_caption(matrices, tasks, progress, at=None):
-    """The line a figure of aggregates states: its budget (the step its runs reached or `at`, of their schedule),
-    tasks, seeds and normalization."""
+def aggregate_caption(matrices, tasks, progress, normalized, at=None):
+    """The line a figure of aggregates states: its tasks, budget (the steps its runs reached or `at`, of their
+    schedule), seeds and normalization (normalized_scores' words)."""
     keys = [k for k in progress if k[0] in tasks and k[1] in matrices]
     lasts = [progress[k][0] for k in keys]
     totals = sorted({progress[k][1] for k in keys if progress[k][1]})
-    reached = f"at {short(at)}" if at else \
-        f"runs reached {' to '.join(dict.fromkeys([short(min(lasts)), short(max(lasts))]))}" if lasts else "runs"
-    of = f" of {' / '.join(schedule_text(t) for t in totals)} steps" if totals else " steps" * bool(at or lasts)
+    of = f" of {' / '.join(schedule_text(t) for t in totals)} steps" if totals else " steps"
+    parts = [f"{len(tasks)} task{'s' * (len(tasks) != 1)}"]
+    if at:
+        parts.append(f"at {short(at)}{of}")
+    elif lasts:  # plot.py's progress of the runs: without it (a caller's own runs) no budget to state
+        parts.append(f"runs reached {' to '.join(dict.fromkeys([short(min(lasts)), short(max(lasts))]))}{of}")
     seeds = sorted({m.shape[0] for m in matrices.values()})
-    seed_text = (f"{seeds[0]} seed{'s' * (seeds[0] != 1)} a task" if len(seeds) == 1 else
+    parts.append(f"{seeds[0]} seed{'s' * (seeds[0] != 1)} a task" if len(seeds) == 1 else
                  "seeds a task: " + ", ".join(f"{display_name(m)} {v.shape[0]}" for m, v in matrices.items()))
-    return f"{len(tasks)} task{'s' * (len(tasks) != 1)}; {reached}{of}; {seed_text}"
+    return "; ".join(parts + [normalized])
 
 
 def aggregates(runs, methods, out, reps, progress=None, at=None):
@@ -970,7 +974,7 @@ def aggregates(runs, methods, out, reps, progress=None, at=None):
         if step:
             print(f"[plot] aggregates at {short(step)}", file=sys.stderr, flush=True)
         rows = aggregate_rows(rly, metrics, matrices, methods, reps)
-        caption = f"{aggregate_caption(matrices, tasks, progress or {}, step)}; {normalized}"
+        caption = aggregate_caption(matrices, tasks, progress or {}, normalized, step)
         groups.append((step, rows, caption, how, matrices, tasks))
     if not groups:
         return None
@@ -1155,10 +1159,12 @@ def main(argv=None):
     if args.at and (at_rows := at_steps_rows(runs, [int(x) for x in args.at])):
         print()
         print(write_at_steps(at_rows, out))
-    for at in ([], [int(x) for x in args.aggregate_at]) if args.aggregate_at else ([],):
-        if summary := aggregates(runs, methods, out, args.reps, progress, at):
-            print()
-            print(summary)
+    summaries = [aggregates(runs, methods, out, args.reps, progress)]
+    if args.aggregate_at:
+        summaries.append(aggregates(runs, methods, out, args.reps, progress, [int(x) for x in args.aggregate_at]))
+    for summary in filter(None, summaries):
+        print()
+        print(summary)
     written = sorted(p.name for p in out.iterdir() if before.get(p.name) != p.stat().st_mtime_ns)
     print(f"\n[plot] wrote {', '.join(written)} to {out}")
     # a file of an earlier run with other options (at_steps.md without --at now) would pass for this run's

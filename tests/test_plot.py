@@ -289,7 +289,8 @@ def test_stopped_runs_are_marked_in_the_coefficient_outputs(tmp_path, monkeypatc
             "rpo_alpha0.1": "", "rpo_alpha1": "1.0k of 8k steps"}
     plot.plot_coefficients(runs, rows, tmp_path / "coefficients.png", progress)
     said = texts["coefficients.png"]
-    assert said.count("1.0k of 8k steps") == 2 + 2 and "RPO (alpha 0.5), 2 seeds |" in said and plot.STOPPED in said, said
+    assert said.count("1.0k of 8k steps") == 2 + 2 and "RPO (alpha 0.5), 2 seeds |" in said, said
+    assert plot.STOPPED in said
     plot.write_coefficients(rows, tmp_path, {k: (v[0], v[1], "finished") for k, v in progress.items()})
     said = (tmp_path / "coefficients.md").read_text()  # finished runs: no note (the caption says what X is)
     assert "of 8k steps" not in said and plot.STOPPED not in said
@@ -666,6 +667,8 @@ def test_aggregates_at_steps_are_rliables_of_each_runs_window_there(tmp_path, mo
     """--aggregate-at: at each step X, IQM, mean and optimality gap of each run's mean return over (0.9 X, X]
     normalized by 1000 (DeepMind Control), and P(RPO > PPO), with intervals; the same files on a second call; a run
     that did not reach X does not count. The ordinary aggregates have the optimality gap too."""
+    import matplotlib.text
+
     from benchmarks import plot
 
     figures = saved_figures(monkeypatch)
@@ -676,12 +679,13 @@ def test_aggregates_at_steps_are_rliables_of_each_runs_window_there(tmp_path, mo
                                                           for x in range(100, 1001, 100)]
     runs["dm_control/a-v0", "ppo"][3] = {"charts/episodic_return": [(100, 999.0)]}  # did not reach 500
     progress["dm_control/a-v0", "ppo", 3] = (100, 8000, "stopped_early")
-    texts = []
+    written = []
     for out in ("one", "two"):
         (tmp_path / out).mkdir()
         md = plot.aggregates(runs, ["ppo", "rpo"], tmp_path / out, 200, progress, at=[500, 1000])
-        texts.append({p.name: p.read_bytes() for p in (tmp_path / out).iterdir()})
-    assert texts[0] == texts[1] and set(texts[0]) == {"aggregates_at.md", "aggregates_at.csv", "aggregates_at.png"}
+        written.append({p.name: p.read_bytes() for p in (tmp_path / out).iterdir()})
+    assert written[0] == written[1] and set(written[0]) == {"aggregates_at.md", "aggregates_at.csv",
+                                                            "aggregates_at.png"}
     with open(tmp_path / "one" / "aggregates_at.csv") as f:
         rows = {(int(r["step"]), r["method"], r["metric"]): r for r in csv.DictReader(f)}
     scores = {(500, "rpo"): [0.6, 0.5, 0.3, 0.25], (1000, "rpo"): [0.6, 0.8, 0.3, 0.4],
@@ -693,17 +697,11 @@ def test_aggregates_at_steps_are_rliables_of_each_runs_window_there(tmp_path, mo
         assert low < np.mean(values) < high
     assert float(rows[500, "rpo > ppo", "P(improvement)"]["estimate"]) == 1.0
     assert "## at 500 steps" in md and "## at 1.0k steps" in md and "(450, 500]" in md
-    said = " ".join(t.get_text() for t in figures["aggregates_at.png"].findobj(plt_text()))
+    said = " ".join(t.get_text() for t in figures["aggregates_at.png"].findobj(matplotlib.text.Text))
     assert "2 tasks; at 500 of 8k steps; 2 seeds a task; DeepMind Control return / 1000" in " ".join(said.split())
     (tmp_path / "plain").mkdir()
     plot.aggregates(runs, ["ppo", "rpo"], tmp_path / "plain", 200, progress)
     assert "| rpo | optimality gap |" in (tmp_path / "plain" / "aggregates.md").read_text()
-
-
-def plt_text():
-    import matplotlib.text
-
-    return matplotlib.text.Text
 
 
 def test_aggregate_figures_state_their_budget_and_keep_labels_apart(tmp_path, monkeypatch):
