@@ -1,6 +1,7 @@
 """Turn a folder of runs into the paper's figures and tables, and the per-run data they are computed from.
 
     python benchmarks/plot.py RUNS --out OUT [--smooth 10] [--env-ids ...] [--methods ...] [--reference CSV] [--at X]
+                              [--aggregate-at X ...]
     python benchmarks/plot.py --data OUT --out OUT2 [the same options]   # the same outputs, from OUT's data alone
 
 Reads the TensorBoard event files under RUNS (tensorboard's own reader), one run per folder named
@@ -18,10 +19,18 @@ data:
 - `runs.csv`'s first columns: run, task, method, seed and status.json's total_timesteps, stop_after and state.
 Values are float32 as TensorBoard stores them, written `%.9g`; rows sorted by task, method, seed, step; gzip with
 no time stamp, so a rebuild writes the same bytes. Writes into OUT besides:
-- `returns.png`, `entropy.png`: `charts/episodic_return` and `losses/entropy` against timesteps, one
-  panel per task, mean over seeds with a band of one sample standard deviation (ddof 1, as the table's),
-  each method in a fixed colour, and a sweep's coefficients (`..._ent<c>`, `..._alpha<a>`) in colours
-  ordered by value;
+- `returns.png`, `entropy.png`: `charts/episodic_return` and `losses/entropy` (nats, summed over action
+  dimensions) against timesteps, one panel per task, each its own x-range (0 to the furthest step its runs
+  reached, said in its title when panels differ), mean over seeds with a band of one sample standard deviation
+  (ddof 1, as the table's; a return band clipped to the task's range in RETURN_RANGES: DeepMind Control [0, 1000],
+  IsaacGym Cartpole [0, 500]). Legends use the paper's names (`display_name`: "RPO (alpha 0.5)", "RPO-Annealing",
+  "PPO + Laplace"); a method family keeps one colour (PPO's blue, RPO's red) and its variants a line style, a
+  sweep's coefficients (`..._ent<c>`, `..._alpha<a>`) take colours ordered by value. With `--reference`, each
+  published final return of a method drawn is a short band (mean ± std) with a marker at its panel's right edge,
+  "PPO: CleanRL, 8.0M final" in the legend. A tick at a panel's bottom marks where a run resumed (an iteration's
+  wall time RESUME_GAP times its run's median and at least RESUME_SECONDS). One or two tasks get panels of their
+  own size; more than GRID_TASKS a grid of GRID_COLUMNS small panels titled without "dm_control/" and "-v0", and
+  one legend below;
 - `table.md`, `table.csv`: the return per task and method, Table-3 style: each run's mean episodic return over the
   last tenth of its steps, (0.9 X, X], X the step the run reached (its last logged step of any tag: its last
   iteration's), mean ± std over seeds (see WINDOW; a run with no episode there counts for none); table.csv also the
@@ -39,11 +48,17 @@ no time stamp, so a rebuild writes the same bytes. Writes into OUT besides:
   the means, the share of seed pairs the method wins and an exact permutation test's p-value;
 - `comparisons-ppo_<dist>.md`, `.csv`, for each `ppo_<dist>` with its `rpo_<dist>` (figure 5's Laplace and
   Gumbel): the perturbed distribution against its own base, the same way;
-- `aggregates.md`, `aggregates.csv`, `aggregates.png`, `improvement.png`: rliable's IQM and mean of
-  normalized scores of the table's return with 95% stratified-bootstrap intervals, and the probability that RPO
-  improves on each other method, and each `rpo_<dist>` on its `ppo_<dist>` (needs the `benchmarks` extra's
-  rliable; a line on stderr for each bootstrap, a progress bar on a terminal);
-- `at_steps.md`, `at_steps.csv`, with `--at X ...`: the same statistic at each step X, over the seeds that reached it.
+- `aggregates.md`, `aggregates.csv`, `aggregates.png`, `improvement.png`: rliable's IQM, mean and optimality gap
+  of normalized scores of the table's return (a task of RETURN_RANGES by its range, DeepMind Control's / 1000;
+  others min-max over every run) with 95% stratified-bootstrap intervals (seeded: the same every run), and the
+  probability that RPO improves on each other method, each other RPO variant on PPO and each `rpo_<dist>` on its
+  `ppo_<dist>` (needs the `benchmarks` extra's rliable; a line on stderr for each bootstrap, a progress bar on a
+  terminal). Each figure states its budget ("runs reached 1.0M of 8M steps"), seeds and normalization;
+  improvement.png's axis is always [0, 1];
+- `at_steps.md`, `at_steps.csv`, with `--at X ...`: the same statistic at each step X, over the seeds that reached it;
+- `aggregates_at.md`, `aggregates_at.csv`, `aggregates_at.png`, with `--aggregate-at X ...`: the aggregates of each
+  run's return at each step X (its mean over (0.9 X, X], of the runs that reached X), a section and a row of
+  panels per step.
 With `--reference FILE`, a CSV of published final returns (columns task, method, mean, std, seeds, steps,
 source), table.md gets a column for each method, source and step count of it, `method: source, steps`, right after
 the method's own (several rows of one task there: one cell, " / " between them).
@@ -54,6 +69,7 @@ import csv
 import json
 import re
 import sys
+import textwrap
 import warnings
 import zlib
 from collections import defaultdict
@@ -71,11 +87,15 @@ RUN_WINDOW = ("return: each run's mean logged episodic return over the last tent
               "step the run reached (its last logged step, runs.csv's last_step)")
 WINDOW = f"{RUN_WINDOW}; mean ± std over seeds (n)"
 FINAL = f"final return: the mean of the last {LAST_EPISODES} logged episodic returns of each run (one an episode)"
-# fixed colours: a method looks the same in every figure; others get one from their name
-COLORS = {"ppo": "tab:blue", "rpo": "tab:red", "rad": "tab:green", "drac": "tab:purple", "rpo_anneal": "tab:orange",
-          # the dists preset (figure 5): PPO's in blues, RPO's in reds and browns, the Gaussian as PPO and RPO
-          "ppo_normal": "tab:blue", "rpo_normal": "tab:red", "ppo_laplace": "tab:cyan", "rpo_laplace": "tab:pink",
-          "ppo_gumbel": "navy", "rpo_gumbel": "tab:brown", "ppo_batched": "tab:blue", "rpo_batched": "tab:red"}
+# one colour a method family, the same in every figure; a family's variants (figure 4's annealing, figure 5's
+# distributions) keep it and differ by line style; the batched script's PPO and RPO are PPO and RPO
+COLORS = {"ppo": "tab:blue", "rpo": "tab:red", "rad": "tab:green", "drac": "tab:purple"}
+VARIANT_STYLES = {"": "-", "normal": "-", "batched": "-", "anneal": "--", "laplace": ":", "gumbel": "-."}
+# the legends' words, the paper's; `<base>_alpha<a>` and `..._ent<c>` are named in `display_name`
+NAMES = {"ppo": "PPO", "rpo": "RPO (alpha 0.5)", "rad": "RAD", "drac": "DrAC", "rpo_anneal": "RPO-Annealing",
+         "ppo_batched": "PPO", "rpo_batched": "RPO", "ppo_normal": "PPO (Gaussian)", "rpo_normal": "RPO (Gaussian)",
+         "ppo_laplace": "PPO + Laplace", "rpo_laplace": "RPO + Laplace", "ppo_gumbel": "PPO + Gumbel",
+         "rpo_gumbel": "RPO + Gumbel"}
 PALETTE = ["tab:pink", "tab:olive", "tab:cyan", "gold", "navy", "teal", "crimson", "indigo", "sienna", "lime"]
 # a sweep's coefficients, `<base>_ent<c>` (the entropy sweep's runs) and `<base>_alpha<a>` (the alpha preset's),
 # in one colormap each, ordered by value, the paper's values evenly spaced (others in between, on a log scale);
@@ -107,19 +127,19 @@ def coefficient(method):
 
 
 def colors_of(methods):
-    """{method: colour}: the fixed colours; a sweep's coefficients along its colormap from low to high, at the same
-    place in every figure (so that 0.001 to 1000 read as a gradient); the rest a colour from their name, the next
-    free one of the palette where an earlier method of the figure has it."""
+    """{method: colour}: its family's (`variant`); a sweep's coefficients along its colormap from low to high, at the
+    same place in every figure (so that 0.001 to 1000 read as a gradient); the rest a colour from their name, the
+    next free one of the palette where an earlier method of the figure has it."""
     import matplotlib
 
     colors = {}
     for method in methods:
-        if method in COLORS:
-            colors[method] = COLORS[method]
+        if variant(method):
+            colors[method] = COLORS[variant(method)[0]]
             continue
         if coefficient(method) is None:
             start = zlib.crc32(method.encode())
-            taken = set(colors.values()) | {COLORS[m] for m in methods if m in COLORS}
+            taken = set(colors.values()) | {COLORS[variant(m)[0]] for m in methods if variant(m)}
             free = [PALETTE[(start + i) % len(PALETTE)] for i in range(len(PALETTE))]
             colors[method] = next((c for c in free if c not in taken), free[0])
             continue
@@ -134,6 +154,31 @@ def colors_of(methods):
         place = np.interp(log(value), [log(k) for k in known], np.linspace(0, 0.9, len(known)))
         colors[method] = matplotlib.colormaps[name](place)
     return colors
+
+
+def variant(method):
+    """(family, variant) of a method of a fixed family (`ppo` ("ppo", ""), `rpo_laplace` ("rpo", "laplace")), or
+    None."""
+    family, _, kind = method.partition("_")
+    return (family, kind) if family in COLORS and kind in VARIANT_STYLES else None
+
+
+def line_style(method):
+    """A family's variants' line styles (VARIANT_STYLES); solid for every other method."""
+    return VARIANT_STYLES[variant(method)[1]] if variant(method) else "-"
+
+
+def display_name(method):
+    """The method in the paper's words (NAMES): `rpo_alpha0.01` "RPO (alpha 0.01)", `ppo_ent0.01` "PPO (entropy
+    0.01)"; a name it does not know as it is."""
+    if method in NAMES:
+        return NAMES[method]
+    if (found := coefficient(method)) is None:
+        return method
+    family, value = found
+    base, kind = family.rsplit("_", 1)  # ppo_entropy_sweep_ent<c>: the entropy sweep's PPO
+    name = next((NAMES[f] for f in ("ppo", "rad", "drac") if base.startswith(f)), "RPO" if "rpo" in base else base)
+    return f"{name} ({'alpha' if kind == 'alpha' else 'entropy'} {value:g})"
 
 
 def task_id(env_slug):
@@ -312,9 +357,12 @@ def stopped_note(progress, task, method):
                if (t, m) == (task, method) and total and state != "finished"]
     if not stopped:
         return ""
-    total = max(total for _, total in stopped)
-    return f"{short(min(last for last, _ in stopped))} of {total / 1e6 if total >= 1e6 else total / 1e3:.3g}" \
-           f"{'M' if total >= 1e6 else 'k'} steps"
+    return f"{short(min(last for last, _ in stopped))} of {schedule_text(max(total for _, total in stopped))} steps"
+
+
+def schedule_text(total):
+    """A schedule's total steps: 8M, 100M, 1k."""
+    return f"{total / 1e6 if total >= 1e6 else total / 1e3:.3g}{'M' if total >= 1e6 else 'k'}"
 
 
 NO_WINDOW = "no seed logged an episode in its last tenth"
@@ -391,18 +439,95 @@ def steps_label(x, _=None):
     return f"{x / 1e6:g}M" if abs(x) >= 1e6 else f"{x / 1e3:g}k" if x else "0"
 
 
-def plot_curves(runs, tag, ylabel, path, smooth, progress=None):
+# the return range of tasks whose rewards are bounded (an id ending in "/" is a prefix of ids): return bands are
+# clipped to it and the aggregates normalize by it
+RETURN_RANGES = {"dm_control/": (0.0, 1000.0), "Cartpole": (0.0, 500.0)}  # DeepMind Control; IsaacGym's Cartpole
+ENTROPY_LABEL = "entropy (nats, summed over action dimensions)"
+# a run resumed where an iteration's wall time is this many times its run's median and at least RESUME_SECONDS:
+# a restart (and its torch.compile) takes tens of seconds, a checkpoint write or a busy core does not
+RESUME_GAP, RESUME_SECONDS = 10, 30.0
+GRID_TASKS = 16  # more tasks than this: a grid of GRID_COLUMNS small panels, one legend below it
+GRID_COLUMNS = 8
+
+
+def range_key(task):
+    """The key of RETURN_RANGES that holds the task, or None."""
+    return next((key for key in RETURN_RANGES if task == key or key.endswith("/") and task.startswith(key)), None)
+
+
+def return_range(task):
+    """The task's (low, high) return range of RETURN_RANGES, or None."""
+    return RETURN_RANGES.get(range_key(task))
+
+
+def short_task(task):
+    """A DeepMind Control id without "dm_control/" and "-v0" (a small panel's title); others as they are."""
+    return re.sub(r"-v0$", "", task[len("dm_control/"):]) if task.startswith("dm_control/") else task
+
+
+def resume_steps(data):
+    """{(task, method, seed): [step, ...]}: the first iteration after each resume of a run, where its wall time
+    jumps (RESUME_GAP, RESUME_SECONDS); an iteration rerun after a resume keeps its first wall time (read_events)."""
+    found = {}
+    for run, table in data.iterations.groupby("run", sort=False):
+        table = table.sort_values("step")
+        gaps = np.diff(table["wall_time"].to_numpy())
+        if len(gaps) < 2 or not np.isfinite(gaps).all():
+            continue
+        jumps = table["step"].to_numpy()[1:][gaps > max(RESUME_GAP * np.median(gaps), RESUME_SECONDS)]
+        if len(jumps):
+            row = table.iloc[0]
+            found[row["task"], row["method"], int(row["seed"])] = [int(x) for x in jumps]
+    return found
+
+
+def seeds_label(method, n, note=""):
+    """A legend's "RPO (alpha 0.5), 3 seeds; 1.0M of 8M steps"."""
+    return f"{display_name(method)}, {n} seed{'s' * (n != 1)}{'; ' * bool(note)}{note}"
+
+
+def draw_reference(ax, task, mean, std, color, label):
+    """A published final return beyond the x-axis, as a short band (mean ± std) with a marker at the panel's right
+    edge, clipped to the task's return range."""
+    import matplotlib.patches
+    import matplotlib.transforms
+
+    low, high = return_range(task) or (-np.inf, np.inf)
+    at_edge = matplotlib.transforms.blended_transform_factory(ax.transAxes, ax.transData)  # x in the panel, y data
+    y, bottom, top = (float(np.clip(v, low, high)) for v in (mean, mean - std, mean + std))
+    ax.add_patch(matplotlib.patches.Rectangle((0.92, bottom), 0.08, top - bottom, transform=at_edge, color=color,
+                                              alpha=0.25, lw=0, clip_on=False))
+    return ax.plot([0.92, 1.0], [y, y], transform=at_edge, color=color, lw=2, marker="<", markevery=[1], ms=6,
+                   clip_on=False, label=label)[0]
+
+
+def plot_curves(runs, tag, ylabel, path, smooth, progress=None, references=None, resumes=None):
+    """One panel per task (each its own x-range, 0 to the furthest step its runs reached), each method's mean over
+    seeds with a band of one sample std (clipped to the task's return range on returns), `references`' published
+    finals at the right edge (read_reference's), and a tick at the bottom where a run resumed (`resumes`,
+    resume_steps')."""
+    import matplotlib.lines
     import matplotlib.ticker
+    import matplotlib.transforms
 
     plt = pyplot()
     tasks = sorted({t for t, _ in runs})
-    cols = min(4, len(tasks))
+    grid = len(tasks) > GRID_TASKS
+    cols = GRID_COLUMNS if grid else min(4, len(tasks))
     rows = -(-len(tasks) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.2 * rows), squeeze=False)
+    width, height = (2.3, 1.8) if grid else (4.2, 3.2)
+    fig, axes = plt.subplots(rows, cols, figsize=(width * cols, height * rows + 0.8), squeeze=False,
+                             layout="constrained")
     methods = method_order(runs)
-    colors, shared = colors_of(methods), {}
-    many = len(methods) > 6  # then one legend beside the panels, which it would otherwise cover
+    colors, shared, published = colors_of(methods), {}, {}
+    ends = {t: max(last_step(s) for (task, _), seeds in runs.items() if task == t for s in seeds.values())
+            for t in tasks}
+    one_legend = grid or len(methods) > 6  # then one legend for the figure, which the panels' would cover
+    resumed = matplotlib.lines.Line2D([], [], color="0.3", ls="none", marker="|", ms=10, mew=1.5,
+                                      label="a run resumed here (a gap in its iterations' wall times)")
+    any_resumed = False
     for ax, task in zip(axes.flat, tasks):
+        panel_resumed = False
         for method in methods:
             seeds = runs.get((task, method), {})
             curves = [s[tag] for s in seeds.values() if s.get(tag)]
@@ -416,37 +541,57 @@ def plot_curves(runs, tag, ylabel, path, smooth, progress=None):
                 print(f"[plot] {task} {method}: its seeds' {tag} curves share no step (a seed just started?); "
                       "not drawn", file=sys.stderr)
                 continue
-            grid = np.linspace(start, end, 200)
-            values = np.array([np.interp(grid, steps, v) for steps, v in smoothed])
+            grid_steps = np.linspace(start, end, 200)
+            values = np.array([np.interp(grid_steps, steps, v) for steps, v in smoothed])
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)  # one seed: no std
                 mean, std = values.mean(0), values.std(0, ddof=1)  # the sample std, as the table's
+            low, high = (tag == "charts/episodic_return" and return_range(task)) or (-np.inf, np.inf)
             note = stopped_note(progress or {}, task, method)
-            label = f"{method} ({len(curves)}{'; ' * bool(note)}{note})"
-            line, = ax.plot(grid, mean, color=colors[method], label=label, lw=1.5)
-            ax.fill_between(grid, mean - std, mean + std, color=colors[method], alpha=0.2, lw=0)
+            line, = ax.plot(grid_steps, mean, color=colors[method], ls=line_style(method),
+                            label=seeds_label(method, len(curves), note), lw=1.5 if not grid else 1.0)
+            ax.fill_between(grid_steps, np.clip(mean - std, low, high), np.clip(mean + std, low, high),
+                            color=colors[method], alpha=0.2, lw=0)
             _, most, notes = shared.get(method, (None, 0, set()))
             shared[method] = (line, max(len(curves), most), notes | {note} - {""})
+            resumed_at = sorted(x for seed in seeds for x in (resumes or {}).get((task, method, seed), []))
+            if resumed_at:  # x in data, y at the panel's bottom edge
+                at_bottom = matplotlib.transforms.blended_transform_factory(ax.transData, ax.transAxes)
+                ax.plot(resumed_at, [0.0] * len(resumed_at), transform=at_bottom, color=colors[method], ls="none", marker="|",
+                        ms=10, mew=1.5, clip_on=False)
+                panel_resumed = any_resumed = True
+        for method, source, steps, cells in references or []:
+            if (task, method) in runs:
+                for mean, std, _ in cells.get(task, []):
+                    label = f"{display_name(method)}: {source}, {short(steps)} final"
+                    published[label] = draw_reference(ax, task, mean, std, colors[method], label)
+        ax.set_xlim(0, ends[task])
         ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(steps_label))
-        ax.set_title(task, fontsize=10)
-        ax.set_xlabel("timesteps")
-        ax.set_ylabel(ylabel)
+        differ = len(set(ends.values())) > 1  # panels of different budgets side by side: each says its own
+        title = short_task(task) if grid else task
+        ax.set_title(title + (f" ({short(ends[task])} steps)" if differ else ""), fontsize=7 if grid else 10)
         ax.grid(alpha=0.3)
-        if not many:
-            ax.legend(fontsize=7)
+        if grid:
+            ax.tick_params(labelsize=6)
+        if ax in axes.flat[len(tasks) - cols:]:  # the bottom of its column: a figure's x-label would sit under
+            ax.set_xlabel("timesteps", fontsize=7 if grid else 10)  # the legend
+        if not one_legend:
+            ax.legend(handles=ax.get_legend_handles_labels()[0] + [resumed] * panel_resumed, fontsize=7)
     for ax in axes.flat[len(tasks):]:
         ax.axis("off")
-    if many:
-        fig.legend([line for line, _, _ in shared.values()],  # each task's note: never a shorter finished run
-                   [f"{m} ({n}{'; ' * bool(notes)}{', '.join(sorted(notes))})" for m, (_, n, notes) in shared.items()],
-                   loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=8)
-    title = "mean over seeds (n) ± one sample std (ddof 1)" + (f", running mean of {smooth}" if smooth > 1 else "")
+    fig.supylabel(ylabel, fontsize=9 if grid else 10)  # one for the figure: a panel's own would crowd its neighbour
+    if one_legend:
+        handles = [line for line, _, _ in shared.values()] + list(published.values()) + [resumed] * any_resumed
+        # each task's note: never a shorter finished run
+        labels = [seeds_label(m, n, ", ".join(sorted(notes))) for m, (_, n, notes) in shared.items()]
+        labels += list(published) + [resumed.get_label()] * any_resumed
+        fig.legend(handles, labels, loc="outside lower center", ncol=min(4, len(handles)), fontsize=8)
+    title = "mean over seeds ± one sample std (ddof 1)" + (f", running mean of {smooth}" if smooth > 1 else "")
     if any(stopped_note(progress or {}, t, m) for t, m in runs):
         title += f"; {STOPPED}"
-    # one panel: the title on 2 lines
-    fig.suptitle(f"{ylabel}:{' ' if cols > 1 else chr(10)}{title}", fontsize=12 if cols > 1 else 9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110, bbox_inches="tight")
+    # wrapped to the figure's width: a long title would widen the canvas of one small panel
+    fig.suptitle(textwrap.fill(f"{ylabel}: {title}", int(width * cols * 11)), fontsize=9)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
@@ -488,8 +633,9 @@ def mean_cell(mean, std, n, digits=2, note=""):
 
 
 def read_reference(path):
-    """[(method, label, {task: cell})], a column for each (method, source, steps) of a CSV of published final returns
-    (task, method, mean, std, seeds, steps, source), or a one-line exit naming what is wrong."""
+    """[(method, source, steps, {task: [(mean, std, seeds), ...]})], one for each (method, source, steps) of a CSV of
+    published final returns (task, method, mean, std, seeds, steps, source) in the file's order, or a one-line exit
+    naming what is wrong."""
     columns = ["task", "method", "mean", "std", "seeds", "steps", "source"]
     try:
         with open(path, newline="") as f:
@@ -498,13 +644,11 @@ def read_reference(path):
             raise ValueError(f"it needs the columns {', '.join(columns)}")
         reference = {}
         for r in rows:
-            label = f"{r['method']}: {r['source']}, {short(float(r['steps']))}"
-            cells = reference.setdefault((r["method"], label), {})
-            cell = f"{float(r['mean']):.2f} ± {float(r['std']):.2f} ({int(r['seeds'])})"
-            cells[r["task"]] = f"{cells[r['task']]} / {cell}" if r["task"] in cells else cell
+            cells = reference.setdefault((r["method"], r["source"], float(r["steps"])), {})
+            cells.setdefault(r["task"], []).append((float(r["mean"]), float(r["std"]), int(r["seeds"])))
     except (OSError, ValueError, KeyError, TypeError) as e:
         sys.exit(f"error: cannot read the reference {path} ({e}); give a CSV with the columns {', '.join(columns)}")
-    return [(method, label, cells) for (method, label), cells in reference.items()]
+    return [(*key, cells) for key, cells in reference.items()]
 
 
 def write_table(rows, methods, out, progress=None, reference=None):
@@ -515,9 +659,11 @@ def write_table(rows, methods, out, progress=None, reference=None):
     caption = (f"{WINDOW}; table.csv and runs.csv also give the {FINAL}"
                + (f"; {STOPPED}" if any(notes.values()) else ""))
     columns = [(m, m, lambda t, m=m: cell.get((t, m), "–")) for m in methods]
-    for m, label, published in reference or []:  # after the method's own column and its earlier references, or last
+    for m, source, steps, published in reference or []:  # after the method's own column and earlier references
         at = max((i + 1 for i, (method, _, _) in enumerate(columns) if method == m), default=len(columns))
-        columns.insert(at, (m, label, lambda t, published=published: published.get(t, "–")))
+        cells = {t: " / ".join(f"{mean:.2f} ± {std:.2f} ({n})" for mean, std, n in values)  # several rows: one cell
+                 for t, values in published.items()}
+        columns.insert(at, (m, f"{m}: {source}, {short(steps)}", lambda t, cells=cells: cells.get(t, "–")))
     if reference:
         caption += ("; a column `method: source, steps` holds published final returns, mean ± std (seeds), at "
                     "their own step counts")
@@ -670,8 +816,9 @@ def plot_coefficients(runs, rows, path, progress=None):
     for (family, task), (ret_ax, ent_ax) in zip(panels, axes):
         mine = [r for r in rows if (r[0], r[1]) == (family, task)]
         values = np.array([r[3] for r in mine])
+        entropy_label = "final " + ENTROPY_LABEL.replace(" (", "\n(")  # on two lines: it is longer than a panel
         for ax, mean_at, std_at, ylabel, final in ((ret_ax, 5, 6, "return over the last tenth", headline_return),
-                                                   (ent_ax, 7, 8, "final policy entropy", final_entropy)):
+                                                   (ent_ax, 7, 8, entropy_label, final_entropy)):
             ax.plot(values, [r[mean_at] for r in mine], color="0.5", lw=1, zorder=1)
             for r in mine:
                 ax.errorbar(r[3], r[mean_at], yerr=r[std_at], fmt="o", color=colors[r[2]], capsize=3, zorder=2)
@@ -680,8 +827,7 @@ def plot_coefficients(runs, rows, path, progress=None):
             for baseline in (m for m in ("ppo", RPO) if (task, m) in runs):
                 mean, _, n = mean_std([final(s) for s in runs[task, baseline].values()])
                 note = stopped_note(progress or {}, task, baseline)
-                ax.axhline(mean, color=colors[baseline], ls="--", lw=1.2,
-                           label=f"{baseline} ({n}{'; ' * bool(note)}{note})")
+                ax.axhline(mean, color=colors[baseline], ls="--", lw=1.2, label=seeds_label(baseline, n, note))
             if (values > 0).all():
                 ax.set_xscale("log")
             else:
@@ -701,23 +847,32 @@ def plot_coefficients(runs, rows, path, progress=None):
     plt.close(fig)
 
 
-def normalized_scores(runs, methods):
-    """{method: (runs x tasks) array} of normalized headline returns, the tasks every method ran and every run of
-    which has a return, each method's run count cut to its smallest over those tasks; and a sentence saying how they
-    were normalized."""
+def normalized_scores(runs, methods, at=None):
+    """{method: (runs x tasks) array} of normalized returns, the tasks every method ran, each method's run count cut
+    to its smallest over those tasks; and a sentence saying how they were normalized. The return is the headline
+    one (a task where a run has none is left out) or, `at` a step, each run's over (0.9 at, at] of the runs that
+    reached it (a task where a method has none is left out). A task of RETURN_RANGES is normalized by its range;
+    others min-max over every run of every method. And the normalization alone, in words (a figure's caption)."""
     ran = sorted(t for t in {t for t, _ in runs} if all((t, m) in runs for m in methods))
-    returns = {(t, m): np.array([headline_return(s) for _, s in sorted(runs[t, m].items())])
-               for t in ran for m in methods}
-    tasks = [t for t in ran if all(np.isfinite(returns[t, m]).all() for m in methods)]
+    if at is None:
+        returns = {(t, m): np.array([headline_return(s) for _, s in sorted(runs[t, m].items())])
+                   for t in ran for m in methods}
+        tasks = [t for t in ran if all(np.isfinite(returns[t, m]).all() for m in methods)]
+        why = "a run there logged no episode in its last tenth"
+    else:
+        returns = {(t, m): np.array([v for _, s in sorted(runs[t, m].items()) if last_step(s) >= at
+                                     and np.isfinite(v := window_return(s, at)[0])]) for t in ran for m in methods}
+        tasks = [t for t in ran if all(len(returns[t, m]) for m in methods)]
+        why = f"a method has no run that reached {short(at)} with an episode in (0.9 X, X]"
     if left := sorted(set(ran) - set(tasks)):
-        print(f"[plot] aggregates leave out {', '.join(left)}: a run there logged no episode in its last tenth",
+        print(f"[plot] aggregates{f' at {short(at)}' if at else ''} leave out {', '.join(left)}: {why}",
               file=sys.stderr)
     if not tasks:
-        return {}, tasks, ""
+        return {}, tasks, "", ""
     scores = {}
     for t in tasks:
-        if t.startswith("dm_control/"):  # DeepMind Control returns lie in [0, 1000]
-            low, high = 0.0, 1000.0
+        if return_range(t):
+            low, high = return_range(t)
         else:  # min-max over every run of every method in the table
             pooled = np.concatenate([returns[t, m] for m in methods])
             low, high = pooled.min(), pooled.max()
@@ -727,70 +882,195 @@ def normalized_scores(runs, methods):
     for m in methods:
         n = min(len(scores[t, m]) for t in tasks)
         matrices[m] = np.stack([scores[t, m][:n] for t in tasks], axis=1)
-    how = (f"normalized scores of the table's {RUN_WINDOW}: DeepMind Control returns / 1000; other tasks min-max "
-           f"normalized against every run of the methods in the table; tasks: {', '.join(tasks)}")
-    return matrices, tasks, how
+    statistic = RUN_WINDOW if at is None else (f"return at {short(at)}: each run's mean logged episodic return "
+                                               f"over ({0.9 * at:g}, {at:g}], of the runs that reached {at:g}")
+    normalized = normalization({range_key(t) for t in tasks})
+    return matrices, tasks, f"normalized scores of the {statistic}: {normalized}; tasks: {', '.join(tasks)}", \
+        normalized
 
 
-def aggregates(runs, methods, out, reps, progress=None):
-    try:
-        from rliable import library as rly
-        from rliable import metrics, plot_utils
-    except ImportError as e:
-        print(f"[plot] no aggregates: rliable is missing ({e}); fix: pip install -e '.[benchmarks]'", file=sys.stderr)
-        return None
-    plt = pyplot()
-    matrices, tasks, how = normalized_scores(runs, methods)
-    if not tasks:
-        print("[plot] no aggregates: no task was run by every method, with a return in every run", file=sys.stderr)
-        return None
+def normalization(keys):
+    """How scores were normalized, in words, of the RETURN_RANGES keys of the tasks (None: a task of none)."""
+    words = [f"{'DeepMind Control' if key == 'dm_control/' else key} return / {RETURN_RANGES[key][1]:g}"
+             if RETURN_RANGES[key][0] == 0 else f"{key} (return - {RETURN_RANGES[key][0]:g}) / "
+             f"{RETURN_RANGES[key][1] - RETURN_RANGES[key][0]:g}" for key in sorted(keys - {None})]
+    return "; ".join(words + ["other tasks min-max over every run of the methods"] * (None in keys))
+
+
+def improvement_pairs(methods):
+    """The probability-of-improvement pairs (better, worse): RPO over each other method, each other RPO variant
+    over PPO (figure 11's alpha 0.01, figure 4's annealing), each `rpo_<dist>` over its `ppo_<dist>`."""
+    ppo, rpo = ppo_and_rpo(methods)
+    pairs = [(rpo, m) for m in methods if m != rpo] if rpo in methods else []
+    pairs += [(m, ppo) for m in methods if ppo in methods and m.startswith("rpo") and m != rpo]
+    pairs += [(p, b) for b, p in perturbed_pairs(methods)]
+    return list(dict.fromkeys(pairs))
+
+
+SCORE_METRICS = ["IQM", "mean", "optimality gap"]  # of each method's scores, in aggregate_rows' order
+
+
+def aggregate_rows(rly, metrics, matrices, methods, reps):
+    """[(method or "better > worse", metric, estimate, ci low, ci high)]: rliable's IQM, mean and optimality gap
+    of each method's scores and P(improvement) of each improvement_pairs pair, with 95% stratified-bootstrap
+    intervals of `reps` resamples; the same numbers on every call."""
     # the same intervals on every run of plot.py: rliable 1.2's bootstraps draw their resamples from numpy's global
     # generator (np.random.choice), whatever random_state they are given
     rng = np.random.RandomState(0)
     np.random.seed(0)
     warnings.filterwarnings("ignore", "random_state is deprecated", FutureWarning)  # arch's, inside rliable
 
-    def iqm_and_mean(scores):
-        return np.array([metrics.aggregate_iqm(scores), metrics.aggregate_mean(scores)])
+    def scores(matrix):
+        return np.array([metrics.aggregate_iqm(matrix), metrics.aggregate_mean(matrix),
+                         metrics.aggregate_optimality_gap(matrix)])
 
-    point, interval = bootstrap(rly, matrices, iqm_and_mean, reps, rng, "IQM and mean", "method")
+    point, interval = bootstrap(rly, matrices, scores, reps, rng, "IQM, mean and optimality gap", "method")
     rows = [(m, name, point[m][i], interval[m][0][i], interval[m][1][i])
-            for m in methods for i, name in enumerate(["IQM", "mean"])]
-    rpo = ppo_and_rpo(methods)[1]
-    pairs = {f"{rpo},{m}": (matrices[rpo], matrices[m]) for m in methods if m != rpo} if rpo in methods else {}
-    # figure 5: each perturbed distribution over its own base too (rpo_laplace over ppo_laplace)
-    pairs.update({f"{p},{b}": (matrices[p], matrices[b]) for b, p in perturbed_pairs(methods) if p != rpo})
+            for m in methods for i, name in enumerate(SCORE_METRICS)]
+    pairs = {f"{a},{b}": (matrices[a], matrices[b]) for a, b in improvement_pairs(methods)}
     if pairs:
         p_point, p_interval = bootstrap(rly, pairs, metrics.probability_of_improvement, reps, rng, "P(improvement)",
                                          "pair")
         rows += [(pair.replace(",", " > "), "P(improvement)", float(p_point[pair]), *p_interval[pair].reshape(2))
                  for pair in pairs]
-    with open(out / "aggregates.csv", "w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(["method", "metric", "estimate", "ci95_low", "ci95_high"])
-        writer.writerows([(m, k, f"{v:.4f}", f"{lo:.4f}", f"{hi:.4f}") for m, k, v, lo, hi in rows])  # see .md
-    runs_per = ", ".join(f"{m} {matrices[m].shape[0]}" for m in methods)
-    lines = [f"_{how}; runs per method: {runs_per}; 95% stratified-bootstrap intervals ({reps} resamples)_", "",
-             "| method | metric | estimate | 95% interval |", "|---|---|---|---|"]
-    one = {m for m in methods if matrices[m].shape[0] == 1}  # one run a task: every resample is the same
-    alone = [m in one or k == "P(improvement)" and {rpo, m.split(" > ")[-1]} & one for m, k, *_ in rows]
-    lines += [f"| {m} | {k} | {v:.3f} | {'1 seed, no interval' if a else f'[{lo:.3f}, {hi:.3f}]'} |"
-              for (m, k, v, lo, hi), a in zip(rows, alone)]
-    notes = sorted({n for t in tasks for m in methods if (n := stopped_note(progress or {}, t, m))})
-    if notes:
-        lines[0] = lines[0][:-1] + f"; runs stopped early ({', '.join(notes)}): {STOPPED}_"
-    (out / "aggregates.md").write_text("\n".join(lines) + "\n")
+    return rows
 
-    fig, _ = plot_utils.plot_interval_estimates(point, interval, metric_names=["IQM", "Mean"], algorithms=methods,
-                                                colors=colors_of(methods), xlabel="normalized score",
-                                                subfigure_width=4.0, xlabel_y_coordinate=-0.3)
-    fig.savefig(out / "aggregates.png", dpi=110, bbox_inches="tight")
+
+def aggregate_caption(matrices, tasks, progress, normalized, at=None):
+    """The line a figure of aggregates states: its tasks, budget (the steps its runs reached or `at`, of their
+    schedule), seeds and normalization (normalized_scores' words)."""
+    keys = [k for k in progress if k[0] in tasks and k[1] in matrices]
+    lasts = [progress[k][0] for k in keys]
+    totals = sorted({progress[k][1] for k in keys if progress[k][1]})
+    of = f" of {' / '.join(schedule_text(t) for t in totals)} steps" if totals else " steps"
+    parts = [f"{len(tasks)} task{'s' * (len(tasks) != 1)}"]
+    if at:
+        parts.append(f"at {short(at)}{of}")
+    elif lasts:  # plot.py's progress of the runs: without it (a caller's own runs) no budget to state
+        parts.append(f"runs reached {' to '.join(dict.fromkeys([short(min(lasts)), short(max(lasts))]))}{of}")
+    seeds = sorted({m.shape[0] for m in matrices.values()})
+    parts.append(f"{seeds[0]} seed{'s' * (seeds[0] != 1)} a task" if len(seeds) == 1 else
+                 "seeds a task: " + ", ".join(f"{display_name(m)} {v.shape[0]}" for m, v in matrices.items()))
+    return "; ".join(parts + [normalized])
+
+
+def aggregates(runs, methods, out, reps, progress=None, at=None):
+    """aggregates.md/.csv/.png and improvement.png of the headline return; `at` a list of steps: aggregates_at.md,
+    .csv and .png of each run's return at each step instead (issue 46's 0.5M and 1M), each step's bootstrap
+    seeded alike."""
+    try:
+        from rliable import library as rly
+        from rliable import metrics
+    except ImportError as e:
+        print(f"[plot] no aggregates: rliable is missing ({e}); fix: pip install -e '.[benchmarks]'", file=sys.stderr)
+        return None
+    groups = []  # (step or None, rows, caption, how, matrices)
+    for step in at or [None]:
+        matrices, tasks, how, normalized = normalized_scores(runs, methods, step)
+        if not tasks:
+            print(f"[plot] no aggregates{f' at {short(step)}' if step else ''}: no task was run by every method, "
+                  "with a return in every run", file=sys.stderr)
+            continue
+        if step:
+            print(f"[plot] aggregates at {short(step)}", file=sys.stderr, flush=True)
+        rows = aggregate_rows(rly, metrics, matrices, methods, reps)
+        caption = aggregate_caption(matrices, tasks, progress or {}, normalized, step)
+        groups.append((step, rows, caption, how, matrices, tasks))
+    if not groups:
+        return None
+    name = "aggregates_at" if at else "aggregates"
+    with open(out / f"{name}.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["step"] * bool(at) + ["method", "metric", "estimate", "ci95_low", "ci95_high"])
+        writer.writerows([[step] * bool(at) + [m, k, f"{v:.4f}", f"{lo:.4f}", f"{hi:.4f}"]  # see .md
+                          for step, rows, *_ in groups for m, k, v, lo, hi in rows])
+    lines = []
+    for step, rows, caption, how, matrices, tasks in groups:
+        runs_per = ", ".join(f"{m} {matrices[m].shape[0]}" for m in methods)
+        notes = sorted({n for t in tasks for m in methods if (n := stopped_note(progress or {}, t, m))})
+        stopped = f"; runs stopped early ({', '.join(notes)}): {STOPPED}" if notes and not step else ""
+        if step:
+            lines += [f"## at {short(step)} steps", ""]
+        lines += [f"_{how}; runs per method: {runs_per}; 95% stratified-bootstrap intervals ({reps} resamples)"
+                  f"{stopped}_", "", "| method | metric | estimate | 95% interval |", "|---|---|---|---|"]
+        one = {m for m in methods if matrices[m].shape[0] == 1}  # one run a task: every resample is the same
+        alone = [m in one or k == "P(improvement)" and set(m.split(" > ")) & one for m, k, *_ in rows]
+        lines += [f"| {m} | {k} | {v:.3f} | {'1 seed, no interval' if a else f'[{lo:.3f}, {hi:.3f}]'} |"
+                  for (m, k, v, lo, hi), a in zip(rows, alone)]
+        lines.append("")
+    (out / f"{name}.md").write_text("\n".join(lines).rstrip() + "\n")
+    plot_aggregates(groups, methods, out / f"{name}.png", reps)
+    if not at and improvement_pairs(methods):
+        plot_improvement(groups[0], out / "improvement.png", reps)
+    return "\n".join(lines).rstrip()
+
+
+def plot_aggregates(groups, methods, path, reps):
+    """IQM, mean and optimality gap with their intervals, a row of three panels for each group (a step of
+    --aggregate-at, or the headline), each titled with its caption."""
+    plt = pyplot()
+    colors = colors_of(methods)
+    fig = plt.figure(figsize=(10, (0.9 + 0.32 * len(methods)) * len(groups) + 0.5), layout="constrained")
+    for row, (step, rows, caption, _, matrices, _) in zip(fig.subfigures(len(groups), 1, squeeze=False)[:, 0],
+                                                         groups):
+        axes = row.subplots(1, len(SCORE_METRICS), sharey=True)
+        for ax, metric in zip(axes, SCORE_METRICS):
+            for y, method in enumerate(methods[::-1]):  # the first method on top
+                _, _, v, lo, hi = next(r for r in rows if r[:2] == (method, metric))
+                ax.plot([lo, hi], [y, y], color=colors[method], lw=6, alpha=0.5, solid_capstyle="butt")
+                ax.plot([v], [y], color="k", marker="|", ms=12, mew=2)
+            ax.margins(x=0.1)
+            for y, method in enumerate(methods[::-1]):
+                if matrices[method].shape[0] == 1:  # every resample the same
+                    note_no_interval(ax, next(r for r in rows if r[:2] == (method, metric))[2], y)
+            ax.set_title(metric + " (lower is better)" * (metric == "optimality gap"), fontsize=9)
+            ax.set_yticks(range(len(methods)), [display_name(m) for m in methods[::-1]], fontsize=8)
+            ax.set_ylim(-0.6, len(methods) - 0.4)
+            ax.grid(axis="x", alpha=0.3)
+            ax.tick_params(axis="x", labelsize=8)
+        row.supxlabel("normalized score", fontsize=9)
+        row.suptitle(textwrap.fill(caption, 130), fontsize=8)
+    fig.suptitle(f"rliable's aggregates: point estimate (black) and 95% stratified-bootstrap interval ({reps} "
+                 "resamples)", fontsize=10)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
-    if pairs:
-        ax = plot_utils.plot_probability_of_improvement(p_point, p_interval, figsize=(4, 0.6 + 0.5 * len(pairs)))
-        ax.figure.savefig(out / "improvement.png", dpi=110, bbox_inches="tight")
-        plt.close(ax.figure)
-    return "\n".join(lines)
+
+
+def note_no_interval(ax, x, y):
+    """"1 seed, no interval" beside a point, on the side of the panel with room for it."""
+    low, high = ax.get_xlim()
+    right = x > (low + high) / 2
+    ax.annotate("1 seed, no interval", (x, y), xytext=(-6 if right else 6, 5), textcoords="offset points",
+                fontsize=7, ha="right" if right else "left")
+
+
+def plot_improvement(group, path, reps):
+    """P(better > worse) of each pair on a fixed [0, 1] axis (0.5: neither), its interval as a bar; a pair of one
+    seed a task is a point that says it has no interval."""
+    plt = pyplot()
+    _, rows, caption, _, matrices, _ = group
+    pairs = [r for r in rows if r[1] == "P(improvement)"][::-1]  # the first pair on top
+    fig, ax = plt.subplots(figsize=(6.5, 1.3 + 0.4 * len(pairs)), layout="constrained")
+    colors = colors_of(list(matrices))
+    for y, (pair, _, v, lo, hi) in enumerate(pairs):
+        better, worse = pair.split(" > ")
+        if min(matrices[better].shape[0], matrices[worse].shape[0]) > 1:  # else no interval, said below
+            ax.plot([lo, hi], [y, y], color=colors[better], lw=6, alpha=0.5, solid_capstyle="butt")
+        ax.plot([v], [y], color=colors[better], marker="o", ms=7, mec="k")
+    ax.axvline(0.5, color="0.5", ls="--", lw=1)
+    ax.set_xlim(-0.03, 1.03)  # the probabilities' whole range, always: a point at 0 or 1 off the spines
+    for y, (pair, _, v, *_) in enumerate(pairs):
+        if min(matrices[m].shape[0] for m in pair.split(" > ")) == 1:
+            note_no_interval(ax, v, y)
+    ax.set_xticks(np.linspace(0, 1, 6))
+    ax.set_ylim(-0.6, len(pairs) - 0.4)
+    ax.set_yticks(range(len(pairs)), [f"P({display_name(p.split(' > ')[0])} > {display_name(p.split(' > ')[1])})"
+                                      for p, *_ in pairs], fontsize=8)
+    ax.set_xlabel("probability of improvement (0.5: neither)")
+    ax.grid(axis="x", alpha=0.3)
+    fig.suptitle(textwrap.fill(f"{caption}; 95% stratified-bootstrap intervals ({reps} resamples)", 95), fontsize=8)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def bootstrap(rly, scores, func, reps, rng, what, unit):
@@ -813,7 +1093,8 @@ def is_plot_output(name):
     if name.startswith("comparisons") and name.endswith((".md", ".csv")):
         return True
     return name in {*DATA_FILES, "returns.png", "entropy.png", "improvement.png", "runs.csv", "table.md", "table.csv",
-                    "at_steps.md", "at_steps.csv", "aggregates.md", "aggregates.csv", "aggregates.png",
+                    "at_steps.md", "at_steps.csv", "aggregates_at.md", "aggregates_at.csv", "aggregates_at.png",
+                    "aggregates.md", "aggregates.csv", "aggregates.png",
                     "coefficients.md", "coefficients.csv", "coefficients.png"}
 
 
@@ -832,11 +1113,15 @@ def main(argv=None):
     parser.add_argument("--at", nargs="+", type=float, default=[], metavar="STEP",
                         help="also tabulate the return at these steps (at_steps.md: each run's mean over the last "
                         "tenth of the steps up to each), to read against a published curve")
+    parser.add_argument("--aggregate-at", nargs="+", type=float, default=[], metavar="STEP",
+                        help="also the aggregates (IQM, mean, optimality gap, P(improvement)) of each run's return at "
+                        "these steps (its mean over (0.9 X, X]): aggregates_at.md, .csv and .png")
     args = parser.parse_args(argv)
     if (args.runs is None) == (args.data is None):
         parser.error("give either RUNS (a folder of runs) or --data FOLDER (a plot.py output's data), not both")
-    if any(x <= 0 for x in args.at):
-        parser.error(f"--at takes steps above 0 (got {' '.join(f'{x:g}' for x in args.at)})")
+    for flag, steps in (("--at", args.at), ("--aggregate-at", args.aggregate_at)):
+        if any(x <= 0 for x in steps):
+            parser.error(f"{flag} takes steps above 0 (got {' '.join(f'{x:g}' for x in steps)})")
     reference = read_reference(args.reference) if args.reference else None
     data, files = load(args.data or args.runs, args.data is not None, args.env_ids, args.methods)
     runs, progress = runs_of(data)
@@ -848,8 +1133,10 @@ def main(argv=None):
     out.mkdir(parents=True, exist_ok=True)
     before = {p.name: p.stat().st_mtime_ns for p in out.iterdir()}  # to say what this run wrote, not what was there
     methods = method_order(runs)
-    plot_curves(runs, "charts/episodic_return", "episodic return", out / "returns.png", args.smooth, progress)
-    plot_curves(runs, "losses/entropy", "policy entropy", out / "entropy.png", args.smooth, progress)
+    plot_curves(runs, "charts/episodic_return", "episodic return", out / "returns.png", args.smooth, progress,
+                reference or [], resume_steps(data))
+    plot_curves(runs, "losses/entropy", ENTROPY_LABEL, out / "entropy.png", args.smooth, progress,
+                resumes=resume_steps(data))
     for name, blob in files.items():
         (out / name).write_bytes(blob)
     print(write_table(table_rows(runs), methods, out, progress, reference))
@@ -872,8 +1159,10 @@ def main(argv=None):
     if args.at and (at_rows := at_steps_rows(runs, [int(x) for x in args.at])):
         print()
         print(write_at_steps(at_rows, out))
-    summary = aggregates(runs, methods, out, args.reps, progress)
-    if summary:
+    summaries = [aggregates(runs, methods, out, args.reps, progress)]
+    if args.aggregate_at:
+        summaries.append(aggregates(runs, methods, out, args.reps, progress, [int(x) for x in args.aggregate_at]))
+    for summary in filter(None, summaries):
         print()
         print(summary)
     written = sorted(p.name for p in out.iterdir() if before.get(p.name) != p.stat().st_mtime_ns)

@@ -123,7 +123,7 @@ def test_curves_band_is_the_sample_std_and_a_sweeps_coefficients_are_ordered(tmp
     runs = {("T-v0", m): {seed: {"r": [(0, v + i), (1000, v + i)]} for seed, v in enumerate(finals)}
             for i, m in enumerate(methods)}
     plot.plot_curves(runs, "r", "return", tmp_path / "r.png", smooth=1)
-    assert "± one sample std (ddof 1)" in titles[0]
+    assert "± one sample std (ddof 1)" in " ".join(titles[0].split())  # wrapped to the figure
     assert len(bands) == 4
     for low, high, _ in bands.values():
         assert np.allclose((high - low) / 2, np.std(finals, ddof=1))  # 1.528; ddof 0 would be 1.247
@@ -141,16 +141,22 @@ def test_curves_band_is_the_sample_std_and_a_sweeps_coefficients_are_ordered(tmp
     assert plot.colors_of(["rpo_alpha0.5"]) == {"rpo_alpha0.5": alphas["rpo_alpha0.5"]}  # whatever else is plotted
     between = plot.colors_of(["rpo_alpha0.2"])["rpo_alpha0.2"]  # between 0.1 and 0.5, on a log scale
     assert between == plasma(0.9 * (2 + np.log10(2) / np.log10(5)) / 8)
-    # no two methods of one figure share a colour, but the same method by two names (ppo and ppo_normal): the dists
-    # preset's six (rpo_normal and ppo_gumbel both took crimson from their names), and unknown names, as many as
-    # the palette has colours
+    # no two methods of one figure share a colour and a line style, but the same method by two names (ppo and
+    # ppo_normal): the dists preset's six, and unknown names, as many as the palette has colours; a family keeps
+    # its colour (PPO's variants PPO's blue, RPO's RPO's red) and its variants differ by line style
     dists = [f"{b}_{d}" for b in ("ppo", "rpo") for d in ("normal", "laplace", "gumbel")]
     named = [f"method{i}" for i in range(len(plot.PALETTE))] + ["ppo", "rpo"]
     same = {frozenset({"ppo", "ppo_normal"}), frozenset({"rpo", "rpo_normal"})}
     for methods in (dists, dists + ["ppo", "rpo", "rpo_anneal"], named):
         colors = plot.colors_of(methods)
-        pairs = {frozenset({m, n}) for m in methods for n in methods if m != n and colors[m] == colors[n]}
+        pairs = {frozenset({m, n}) for m in methods for n in methods
+                 if m != n and (colors[m], plot.line_style(m)) == (colors[n], plot.line_style(n))}
         assert pairs <= same, pairs
+    family = plot.colors_of(["ppo", "ppo_gumbel", "ppo_laplace", "rpo", "rpo_anneal", "rpo_laplace"])
+    assert {family[m] for m in ("ppo", "ppo_gumbel", "ppo_laplace")} == {"tab:blue"}
+    assert {family[m] for m in ("rpo", "rpo_anneal", "rpo_laplace")} == {"tab:red"}
+    assert len({plot.line_style(m) for m in ("rpo", "rpo_anneal", "rpo_laplace")}) == 3
+    assert len({plot.line_style(m) for m in ("ppo", "ppo_gumbel", "ppo_laplace")}) == 3
 
 
 def test_curves_are_drawn_only_where_every_seed_has_reached(tmp_path, monkeypatch):
@@ -261,8 +267,8 @@ def test_stopped_runs_are_marked_in_the_shared_legend_of_many_methods(tmp_path, 
     methods = ["ppo"] + [f"rpo_alpha{a:g}" for a in (0.01, 0.1, 0.5, 1, 3)] + ["rpo"]
     runs, progress = synthetic(methods, stopped={"rpo_alpha0.5"})
     plot.plot_curves(runs, "charts/episodic_return", "return", tmp_path / "r.png", 1, progress)
-    said = texts["r.png"]
-    assert "rpo_alpha0.5 (2; 1.0k of 8k steps)" in said and "rpo_alpha0.1 (2) |" in said, said
+    said = " ".join(texts["r.png"].split())  # the title is wrapped
+    assert "RPO (alpha 0.5), 2 seeds; 1.0k of 8k steps" in said and "RPO (alpha 0.1), 2 seeds |" in said, said
     assert plot.STOPPED in said
 
 
@@ -283,7 +289,8 @@ def test_stopped_runs_are_marked_in_the_coefficient_outputs(tmp_path, monkeypatc
             "rpo_alpha0.1": "", "rpo_alpha1": "1.0k of 8k steps"}
     plot.plot_coefficients(runs, rows, tmp_path / "coefficients.png", progress)
     said = texts["coefficients.png"]
-    assert said.count("1.0k of 8k steps") == 2 + 2 and "rpo (2) |" in said and plot.STOPPED in said, said
+    assert said.count("1.0k of 8k steps") == 2 + 2 and "RPO (alpha 0.5), 2 seeds |" in said, said
+    assert plot.STOPPED in said
     plot.write_coefficients(rows, tmp_path, {k: (v[0], v[1], "finished") for k, v in progress.items()})
     said = (tmp_path / "coefficients.md").read_text()  # finished runs: no note (the caption says what X is)
     assert "of 8k steps" not in said and plot.STOPPED not in said
@@ -392,7 +399,8 @@ def test_comparisons_against_ppo_are_an_exact_permutation_test(tmp_path, monkeyp
     dists = runs_of({"ppo": [1, 2, 3], "rpo": [2, 3, 4], "ppo_laplace": [7, 8, 9], "rpo_laplace": [4, 5, 6]})
     md = plot.aggregates(dists, plot.method_order(dists), tmp_path, 200)
     assert "| rpo_laplace > ppo_laplace | P(improvement) | 0.000 |" in md and "| rpo > ppo |" in md
-    assert md.count("P(improvement)") == 4  # rpo over its 3 others, rpo_laplace over ppo_laplace
+    # rpo over its 3 others, rpo_laplace over ppo_laplace and (every RPO variant) over ppo
+    assert md.count("P(improvement)") == 5 and "| rpo_laplace > ppo | P(improvement) |" in md
 
 
 def test_the_return_at_a_step_is_the_mean_over_its_last_tenth_of_the_seeds_that_reached_it(tmp_path):
@@ -467,7 +475,8 @@ def test_every_table_is_rebuilt_byte_for_byte_from_the_exported_data_alone(tmp_p
     synthetic_folder(runs)
     reference = tmp_path / "reference.csv"
     reference.write_text("task,method,mean,std,seeds,steps,source\nT-v0,ppo,100,10,10,8000000,Pub\n")
-    options = ["--reps", "100", "--at", "500", "1000", "--smooth", "2", "--reference", str(reference)]
+    options = ["--reps", "100", "--at", "500", "1000", "--smooth", "2", "--reference", str(reference),
+               "--aggregate-at", "500"]
     for out in ("a", "b"):
         assert plot.main([str(runs), "--out", str(tmp_path / out), *options]) == 0
     one_figure = ["--methods", "ppo", "rpo", "--env-ids", "T-v0", "--reps", "100"]  # of a folder several share
@@ -478,7 +487,8 @@ def test_every_table_is_rebuilt_byte_for_byte_from_the_exported_data_alone(tmp_p
 
     exported = contents("a")
     assert {"episodes.csv.gz", "iterations.csv.gz", "runs.csv", "table.md", "table.csv", "comparisons.md",
-            "coefficients.csv", "at_steps.csv", "aggregates.csv", "returns.png", "aggregates.png"} <= set(exported)
+            "coefficients.csv", "at_steps.csv", "aggregates.csv", "returns.png", "aggregates.png",
+            "aggregates_at.md", "aggregates_at.png"} <= set(exported)
     assert contents("b") == exported  # two exports: the same bytes
     # as logged: T-v0 ppo seed 1's episodes, the two at step 350 in their order, and every iteration's scalars
     episodes = pd_read(exported["episodes.csv.gz"])
@@ -550,3 +560,181 @@ def test_the_headline_return_is_the_mean_over_the_last_tenth_of_the_steps_a_run_
     md = (out / "table.md").read_text()
     assert "| T-v0 | 7.50 ± 3.54 (2) | 35.00 ± 14.14 (2; 600 of 1k steps) |" in md and plot.WINDOW in md
     assert "| T-v0 | rpo | 2 (2; 600 of 1k steps) | +27.50 | 4/4 |" in (out / "comparisons.md").read_text()
+
+
+def saved_figures(monkeypatch):
+    """{file name: the Figure} of each figure plot.py saves, to read its artists after it is closed."""
+    import matplotlib.figure
+
+    figures, savefig = {}, matplotlib.figure.Figure.savefig
+
+    def record(fig, path, **kwargs):
+        figures[Path(path).name] = fig
+        return savefig(fig, path, **kwargs)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", record)
+    return figures
+
+
+def test_curves_show_references_at_the_right_edge_clip_bands_and_mark_resumes(tmp_path, monkeypatch):
+    """returns.png: a --reference value (at 8M, beyond the 1,000 steps drawn) is a labelled marker at its panel's
+    right edge in its method's colour, inside the y-range; a DeepMind Control return band stays in [0, 1000] (a
+    task with no known range is not clipped); a run whose iterations' wall times jump marks the step it resumed at;
+    the legends use the paper's names."""
+    import matplotlib.colors
+    import pandas as pd
+
+    from benchmarks import plot
+
+    figures = saved_figures(monkeypatch)
+    dmc = "dm_control/walker-walk-v0"
+    runs = {(task, m): {s: {"charts/episodic_return": [(0, v), (1000, v)]} for s, v in enumerate(values, 1)}
+            for task in (dmc, "T-v0") for m, values in {"ppo": [100.0, 300.0], "rpo_anneal": [900.0, 1000.0]}.items()}
+    reference = tmp_path / "ref.csv"
+    reference.write_text(f"task,method,mean,std,seeds,steps,source\n{dmc},ppo,2500,10,10,8000000,CleanRL\n")
+    # 10 s iterations, a 610 s gap before 500 (a resume) and a 50 s one before 800 (a slow iteration, 5x, not one)
+    wall = {step: 1.7e9 + step / 10 + 600 * (step >= 500) + 40 * (step >= 800) for step in range(100, 1001, 100)}
+    iterations = pd.DataFrame([("r", dmc, "ppo", 2, step, t, 1.0) for step, t in wall.items()],
+                              columns=["run", "task", "method", "seed", "step", "wall_time", "losses/entropy"])
+    resumes = plot.resume_steps(plot.Data([], pd.DataFrame(), iterations))
+    assert resumes == {(dmc, "ppo", 2): [500]}
+    plot.plot_curves(runs, "charts/episodic_return", "return", tmp_path / "r.png", 1, None,
+                     plot.read_reference(reference), resumes)
+    other_ax, dmc_ax = figures["r.png"].axes  # by name: T-v0 first
+    marker, = [line for line in dmc_ax.lines if line.get_label() == "PPO: CleanRL, 8.0M final"]
+    right_edge = dmc_ax.transAxes.transform((1.0, 0.0))[0]  # in pixels, wherever the x-axis ends
+    assert list(marker.get_xdata()) == [0.92, 1.0] and marker.get_transform().transform((1.0, 0.0))[0] == right_edge
+    assert list(marker.get_ydata()) == [1000.0, 1000.0]  # 2,500 clipped to the task's range
+    assert matplotlib.colors.to_rgba(marker.get_color()) == matplotlib.colors.to_rgba(plot.COLORS["ppo"])
+    assert dmc_ax.get_ylim()[1] >= 1000 and dmc_ax.get_xlim() == (0, 1000)
+    assert not [line for line in other_ax.lines if "final" in line.get_label()]  # T-v0 has no reference
+    band_tops = [collection.get_paths()[0].vertices[:, 1].max() for collection in dmc_ax.collections]
+    assert max(band_tops) == 1000.0  # RPO-Annealing's 950 ± 35.4 cut at 1000
+    assert max(c.get_paths()[0].vertices[:, 1].max() for c in other_ax.collections) > 1000  # no range: not cut
+    ticks = [line for line in dmc_ax.lines if line.get_marker() == "|"]
+    assert [list(t.get_xdata()) for t in ticks] == [[500]]
+    labels = [t.get_text() for t in dmc_ax.get_legend().get_texts()]
+    assert labels == ["PPO, 2 seeds", "RPO-Annealing, 2 seeds", "PPO: CleanRL, 8.0M final",
+                      "a run resumed here (a gap in its iterations' wall times)"]
+    curves = {line.get_label(): line for line in dmc_ax.lines}  # RPO-Annealing: RPO's red, dashed
+    assert [(curves[k].get_color(), curves[k].get_linestyle()) for k in labels[:2]] == [("tab:blue", "-"),
+                                                                                        ("tab:red", "--")]
+    assert plot.ENTROPY_LABEL == "entropy (nats, summed over action dimensions)"
+
+
+def test_panels_are_sized_for_their_count_and_budgets(tmp_path, monkeypatch):
+    """One task: one small panel (the long title wrapped, not widening the canvas); two tasks of different budgets:
+    each its own x-range and budget in its title; 48 DeepMind Control tasks: 8 columns x 6 rows titled without
+    "dm_control/" and "-v0", one legend for the figure."""
+    from benchmarks import plot
+
+    figures = saved_figures(monkeypatch)
+
+    def runs_of(ends):
+        return {(task, m): {1: {"charts/episodic_return": [(0, 1.0), (end, 2.0)]}} for task, end in ends.items()
+                for m in ("ppo", "rpo")}
+
+    progress = {("T-v0", m, 1): (1000, 8000, "stopped_early") for m in ("ppo", "rpo")}
+    plot.plot_curves(runs_of({"T-v0": 1000}), "charts/episodic_return", "return", tmp_path / "one.png", 1, progress)
+    from PIL import Image
+
+    width, height = Image.open(tmp_path / "one.png").size
+    assert width <= 700 and height <= 600, (width, height)
+    plot.plot_curves(runs_of({"A-v0": 2_000_000, "B-v0": 1_000_000}), "charts/episodic_return", "return",
+                     tmp_path / "two.png", 1)
+    two = figures["two.png"].axes
+    assert [ax.get_xlim() for ax in two] == [(0, 2_000_000), (0, 1_000_000)]
+    assert [ax.get_title() for ax in two] == ["A-v0 (2.0M steps)", "B-v0 (1.0M steps)"]
+    tasks = [f"dm_control/task{i:02d}-v0" for i in range(48)]
+    plot.plot_curves(runs_of(dict.fromkeys(tasks, 1000)), "charts/episodic_return", "return", tmp_path / "48.png", 1)
+    axes = figures["48.png"].axes
+    assert axes[0].get_subplotspec().get_gridspec().get_geometry() == (6, 8)
+    assert [ax.get_title() for ax in axes] == [f"task{i:02d}" for i in range(48)]
+    assert len(figures["48.png"].legends) == 1 and not any(ax.get_legend() for ax in axes)
+
+
+def dmc_runs(returns, end=1000):
+    """Runs of {method: [per-seed return]} on two DeepMind Control tasks (the second's returns halved), one episode
+    at each 100 steps to `end` of the seed's return, and their progress: stopped at `end` of an 8k schedule."""
+    tasks = ["dm_control/a-v0", "dm_control/b-v0"]
+    runs = {(t, m): {s: {"charts/episodic_return": [(x, v / (1 + i)) for x in range(100, end + 1, 100)]}
+                     for s, v in enumerate(values, 1)} for i, t in enumerate(tasks) for m, values in returns.items()}
+    progress = {(t, m, s): (end, 8000, "stopped_early") for (t, m), seeds in runs.items() for s in seeds}
+    return runs, progress
+
+
+def test_aggregates_at_steps_are_rliables_of_each_runs_window_there(tmp_path, monkeypatch):
+    """--aggregate-at: at each step X, IQM, mean and optimality gap of each run's mean return over (0.9 X, X]
+    normalized by 1000 (DeepMind Control), and P(RPO > PPO), with intervals; the same files on a second call; a run
+    that did not reach X does not count. The ordinary aggregates have the optimality gap too."""
+    import matplotlib.text
+
+    from benchmarks import plot
+
+    figures = saved_figures(monkeypatch)
+    runs, progress = dmc_runs({"ppo": [200.0, 400.0], "rpo": [600.0, 500.0]})
+    # seed 2 of rpo changes after 500: (450, 500] holds 500, (900, 1000] 800
+    for task, divisor in (("dm_control/a-v0", 1), ("dm_control/b-v0", 2)):
+        runs[task, "rpo"][2]["charts/episodic_return"] = [(x, (500.0 if x <= 500 else 800.0) / divisor)
+                                                          for x in range(100, 1001, 100)]
+    runs["dm_control/a-v0", "ppo"][3] = {"charts/episodic_return": [(100, 999.0)]}  # did not reach 500
+    progress["dm_control/a-v0", "ppo", 3] = (100, 8000, "stopped_early")
+    written = []
+    for out in ("one", "two"):
+        (tmp_path / out).mkdir()
+        md = plot.aggregates(runs, ["ppo", "rpo"], tmp_path / out, 200, progress, at=[500, 1000])
+        written.append({p.name: p.read_bytes() for p in (tmp_path / out).iterdir()})
+    assert written[0] == written[1] and set(written[0]) == {"aggregates_at.md", "aggregates_at.csv",
+                                                            "aggregates_at.png"}
+    with open(tmp_path / "one" / "aggregates_at.csv") as f:
+        rows = {(int(r["step"]), r["method"], r["metric"]): r for r in csv.DictReader(f)}
+    scores = {(500, "rpo"): [0.6, 0.5, 0.3, 0.25], (1000, "rpo"): [0.6, 0.8, 0.3, 0.4],
+              (500, "ppo"): [0.2, 0.4, 0.1, 0.2]}
+    for (step, method), values in scores.items():
+        assert float(rows[step, method, "mean"]["estimate"]) == pytest.approx(np.mean(values), abs=1e-4)
+        assert float(rows[step, method, "optimality gap"]["estimate"]) == pytest.approx(1 - np.mean(values), abs=1e-4)
+        low, high = (float(rows[step, method, "mean"][k]) for k in ("ci95_low", "ci95_high"))
+        assert low < np.mean(values) < high
+    assert float(rows[500, "rpo > ppo", "P(improvement)"]["estimate"]) == 1.0
+    assert "## at 500 steps" in md and "## at 1.0k steps" in md and "(450, 500]" in md
+    said = " ".join(t.get_text() for t in figures["aggregates_at.png"].findobj(matplotlib.text.Text))
+    assert "2 tasks; at 500 of 8k steps; 2 seeds a task; DeepMind Control return / 1000" in " ".join(said.split())
+    (tmp_path / "plain").mkdir()
+    plot.aggregates(runs, ["ppo", "rpo"], tmp_path / "plain", 200, progress)
+    assert "| rpo | optimality gap |" in (tmp_path / "plain" / "aggregates.md").read_text()
+
+
+def test_aggregate_figures_state_their_budget_and_keep_labels_apart(tmp_path, monkeypatch):
+    """aggregates.png and improvement.png state budget, seeds and normalization; their x-labels overprint no tick
+    label; improvement.png puts every RPO variant against PPO and draws one seed's single comparison on the whole
+    [0, 1] axis of a probability."""
+    import matplotlib.text
+
+    from benchmarks import plot
+
+    figures = saved_figures(monkeypatch)
+    runs, progress = dmc_runs({"ppo": [200.0, 400.0], "rpo_alpha0.01": [300.0, 250.0], "rpo": [600.0, 500.0]})
+    plot.aggregates(runs, plot.method_order(runs), tmp_path, 200, progress)
+    for name in ("aggregates.png", "improvement.png"):
+        fig = figures[name]
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+        FigureCanvasAgg(fig).draw()  # laid out again as saved: pyplot's close took its canvas
+        renderer = fig.canvas.get_renderer()
+        said = " ".join(" ".join(t.get_text() for t in fig.findobj(matplotlib.text.Text)).split())
+        assert "2 tasks; runs reached 1.0k of 8k steps; 2 seeds a task; DeepMind Control return / 1000" in said, said
+        ticks = [label.get_window_extent(renderer) for ax in fig.axes for label in ax.get_xticklabels()
+                 if label.get_text()]
+        xlabels = [t for t in fig.findobj(matplotlib.text.Text)
+                   if t.get_text() in ("normalized score", "probability of improvement (0.5: neither)")]
+        assert ticks and xlabels
+        assert not any(x.get_window_extent(renderer).overlaps(tick) for x in xlabels for tick in ticks)
+    improvement, = figures["improvement.png"].axes
+    assert [t.get_text() for t in improvement.get_yticklabels()][::-1] == [
+        "P(RPO (alpha 0.5) > PPO)", "P(RPO (alpha 0.5) > RPO (alpha 0.01))", "P(RPO (alpha 0.01) > PPO)"]
+    one_seed, progress = dmc_runs({"ppo": [200.0], "rpo": [600.0]})
+    plot.aggregates(one_seed, ["ppo", "rpo"], tmp_path, 200, progress)
+    improvement, = figures["improvement.png"].axes
+    low, high = improvement.get_xlim()
+    assert low <= 0 and high >= 1 and high - low < 1.1  # not 0.95-1.05 around its one point
+    assert "1 seed, no interval" in [t.get_text() for t in improvement.texts]
