@@ -918,6 +918,9 @@ class Run:
         self.name, self.checkpoint_path = os.path.basename(self.dir), os.path.join(self.dir, "checkpoint.pt")
         self.start_iteration, self.video_dir = (self.last_checkpoint or 0) + 1, os.path.join(self.dir, "videos", videos)
         if getattr(args, "capture_video", False) and self.lock is None:  # videos: the folder is made with the envs
+            with exit_on(ImportError, lambda e: f"--capture-video needs moviepy ({e}); fix: pip install "
+                                                "\"gymnasium[other]\""):
+                import moviepy  # noqa: F401  (before the folder is made: bad input writes nothing)
             self.claim()
         # a checkpoint from before "finished" existed is finished at its last iteration
         self.finished = self.checkpoint is not None and self.checkpoint.get("finished", self.start_iteration >

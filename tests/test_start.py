@@ -27,8 +27,8 @@ def test_a_run_prints_its_own_lines_only(env_id, tmp_path):
     result = start_of("ppo_continuous.py", "--env-id", env_id, *QUIET, cwd=tmp_path)
     assert result.stderr == ""
     lines = result.stdout.splitlines()
-    assert lines[0] == "update step: eager (--no-compile)"
-    assert all(line.startswith("iteration ") for line in lines[1:-1])
+    assert lines[:2] == ["torch threads: 1 (--torch-threads 1)", "update step: eager (--no-compile)"]
+    assert all(line.startswith("iteration ") for line in lines[2:-1])
     assert lines[-1].startswith(f"finished runs/{env_id}__ppo_continuous__1__") and " 256 steps, " in lines[-1]
     assert ("the mean return of the last" in lines[-1] or "no episode ended" in lines[-1]) and lines[-1].endswith(
         "curves: tensorboard --logdir runs")

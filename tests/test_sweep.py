@@ -265,9 +265,9 @@ def test_a_repeated_coefficient_and_stop_after_0_are_refused(monkeypatch, tmp_pa
     0 is a count below 1, like --seeds 0. Each is one line, before anything runs."""
     monkeypatch.chdir(tmp_path)
     base = ["--scripts", "ppo_entropy_sweep.py", "--env-ids", "Pendulum-v1", "--seeds", "1", "--dry-run"]
-    for coefs, name in [(["0", "0.0"], "ppo_entropy_sweep_ent0"),
-                        (["0.01", "0.5", "1e-2"], "ppo_entropy_sweep_ent0.01")]:
-        with pytest.raises(SystemExit, match=f"^error: method {name} is given twice; one job a name"):
+    for coefs, name in [(["0", "0.0"], "0"), (["0.01", "0.5", "1e-2"], "0.01")]:  # the script's own refusal
+        with pytest.raises(SystemExit, match=f"^error: ppo_entropy_sweep.py refuses the flags --ent-coefs "
+                                             f"{' '.join(coefs)}: --ent-coefs gives {name} more than once"):
             sweep.main([*base, "--", "--ent-coefs", *coefs])
     for count in ("0", "-1"):
         with pytest.raises(SystemExit, match="^error: --seeds, --workers, --total-timesteps and --stop-after must be"):
