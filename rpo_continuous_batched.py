@@ -936,9 +936,8 @@ class Run:
                   "to do; a larger --stop-after, or none, goes on", flush=True)
         if self.checkpoint is not None:  # this writer in status.json; a run with nothing to do, only if it is stale
             status = read_status(self.dir) or {}  # (a kill between the checkpoint's write and its own)
-            done_as = "finished" if self.finished else "stopped_early"
-            if not self.done or (status.get("iteration"), status.get("global_step"), status.get("state")) != (
-                    self.last_checkpoint, self.global_step, done_as):
+            if not self.done or (status.get("iteration"), status.get("global_step")) != (
+                    self.last_checkpoint, self.global_step) or self.finished != (status.get("state") == "finished"):
                 self.write_status(self.last_checkpoint, self.global_step, self.finished)
         if self.done:  # nothing written: the next writer may come
             self.release()
@@ -980,7 +979,10 @@ class Run:
         try:
             fcntl.flock(self.lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            writer = (read_status(self.dir) or {}).get("writer", "another process")
+            writer = (read_status(self.dir) or {}).get("writer") or "another process"
+            pid, _, host = writer.removeprefix("pid ").partition(" on ")
+            if host == socket.gethostname() and os.path.isdir("/proc/self") and not os.path.exists(f"/proc/{pid}"):
+                writer = "another process"  # status.json still names the last writer, which has ended
             self.release()
             sys.exit(f"error: the run folder {self.dir} is being written by {writer}; one process writes a run: "
                      "wait for it to end (or stop it), then --resume")
@@ -1138,8 +1140,8 @@ class Run:
             return
         episodes = args.eval_episodes if args.eval_episodes is not None else 10 * args.save_model
         if args.save_model:
-            save_atomically({"args": vars(args), "obs_dim": agent.actor_mean[0].in_features, "action_dim":
-                             agent.actor_mean[-1].out_features, "agent": agent.state_dict()},
+            save_atomically({"args": vars(args), "obs_dim": self.envs.obs_dim, "action_dim": self.envs.action_dim,
+                             "agent": agent.state_dict()},
                             os.path.join(self.dir, "model.pt"))
         device = next(agent.parameters()).device
         returns = self.evaluation(lambda: evaluate(agent, args, episodes, args.seed, device, self.stop)
@@ -1288,8 +1290,10 @@ def check_agent(agent, x):
             try:
                 own_action, own_logprob, _, _ = agent.get_action_and_value(x)
                 _, scored_logprob, _, scored_value = agent.get_action_and_value(x, action)
-            except NotImplementedError:  # an entropy without a closed form, say: the update raises it itself
-                return
+            except NotImplementedError as e:  # an entropy without a closed form (a tanh-squashed Normal), say
+                sys.exit(f"error: the Agent's get_action_and_value(x) raises NotImplementedError ({e}), and the "
+                         "update calls it: a distribution without a closed-form entropy (a tanh-squashed Normal, "
+                         "say) needs get_action_and_value to return an entropy of its own (its base's, say)")
             pairs = {"get_action_and_value(x)'s action (get_dist(x)'s sample)": (own_action, action),
                      "get_action_and_value(x)'s log-probability": (own_logprob, logprob),
                      "get_action_and_value(x, action)'s log-probability": (scored_logprob, logprob),
@@ -1301,14 +1305,16 @@ def check_agent(agent, x):
     if wrong:
         sys.exit(f"error: the Agent's methods disagree: {wrong[0]} is not what get_dist(x) and get_value(x) give; "
                  "the rollout samples get_dist and values by get_value, the update scores get_action_and_value: "
-                 "change the policy in get_dist (and the critic in critic), and have get_action_and_value call them")
+                 "change the policy in get_dist (and the critic in critic), and have get_action_and_value call them "
+                 "(a layer that draws at random, a Dropout, makes them disagree too)")
 
 
 def check_rollout(agent, b_obs, b_dist, b_actions):
     """After a rollout, before its update: stop the run in one line if the update cannot score what the rollout
-    sampled: the Agent's methods agreeing on 32 of the rollout's states (`check_agent`), and every log-probability
-    finite (in float32 a tanh rounds to 1 from about 9 on, say). The rollout samples get_dist in torch."""
-    check_agent(agent, b_obs[::max(1, len(b_obs) // 32)])
+    sampled: the Agent's methods agreeing on the rollout's states (`check_agent`, on 2,048 spread over them), and
+    every log-probability finite (in float32 a tanh rounds to 1 from about 9 on, say). The rollout samples get_dist
+    in torch."""
+    check_agent(agent, b_obs[::max(1, len(b_obs) // 2048)])
     not_finite = int((~torch.isfinite(b_dist.log_prob(b_actions).sum(1))).sum())
     if not_finite:
         sys.exit(f"error: {not_finite} of the rollout's {len(b_actions)} actions have no finite log-probability "

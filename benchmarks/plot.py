@@ -557,8 +557,8 @@ def plot_curves(runs, tag, ylabel, path, smooth, progress=None, references=None,
             resumed_at = sorted(x for seed in seeds for x in (resumes or {}).get((task, method, seed), []))
             if resumed_at:  # x in data, y at the panel's bottom edge
                 at_bottom = matplotlib.transforms.blended_transform_factory(ax.transData, ax.transAxes)
-                ax.plot(resumed_at, [0.0] * len(resumed_at), transform=at_bottom, color=colors[method], ls="none", marker="|",
-                        ms=10, mew=1.5, clip_on=False)
+                ax.plot(resumed_at, [0.0] * len(resumed_at), transform=at_bottom, color=colors[method], ls="none",
+                        marker="|", ms=10, mew=1.5, clip_on=False)
                 panel_resumed = any_resumed = True
         for method, source, steps, cells in references or []:
             if (task, method) in runs:

@@ -127,7 +127,7 @@ def test_the_batched_script_reads_in_the_same_order():
                                                       "check_args", "parse_args", "Run", "load_file", "snapshot",
                                                       "restore_training", "evaluate", "evaluate_saved"])
     # the Run is the others' but for what the batched worlds lack (normalization statistics, videos) and what they
-    # keep instead (their own state: `snapshot`)
+    # keep instead (their own state: `snapshot`; their sizes, which the model file records)
     run = difflib.unified_diff(source_of("ppo_continuous.py", "Run"), source_of(BATCHED, "Run"), n=0, lineterm="")
     changed = [line for line in run if line[:1] in "+-" and line[:3] not in ("+++", "---")]
-    assert len(changed) <= 30 and not any("normalization" in line for line in changed if line[0] == "+")
+    assert len(changed) <= 34 and not any("normalization" in line for line in changed if line[0] == "+")

@@ -190,7 +190,9 @@ def test_what_defines_a_method_covers_every_field_a_variant_script_adds():
     from benchmarks import sweep
     from benchmarks.common import SCRIPTS
 
-    machinery = {"sweep", "engine", "hidden"}  # the entropy sweep's own bookkeeping, the simulator, the width
+    # the entropy sweep's own bookkeeping and coefficients (each run is named `..._ent<c>` by its own), the
+    # simulator, the width
+    machinery = {"sweep", "ent_coefs", "engine", "hidden"}
     base = {f.name for f in dataclasses.fields(load_script("ppo_continuous.py").Args)}
     for script in [*SCRIPTS, BATCHED]:
         added = {f.name for f in dataclasses.fields(load_script(script).Args)} - base
@@ -253,6 +255,61 @@ def test_a_squashed_actor_whose_samples_round_to_the_bound_stops_in_one_line(tmp
     message = str(stopped.value.code)
     assert message.startswith("error: ") and "have no finite log-probability under get_dist" in message, message
     assert "\n" not in message
+
+
+
+def test_a_squash_written_in_get_dist_alone_stops_in_one_line(tmp_path, monkeypatch):
+    """A tanh squash in get_dist, get_action_and_value left as it is: its entropy has no closed form and the update
+    would raise it (a traceback, after a misleading compile line); the check says so, in one line, first."""
+    module = load_script("rpo_continuous.py")
+
+    class Squashed(module.Agent):
+        def get_dist(self, x, perturb=False):
+            return torch.distributions.TransformedDistribution(
+                super().get_dist(x, perturb), [torch.distributions.TanhTransform(cache_size=1)])
+
+    monkeypatch.setattr(module, "Agent", Squashed)
+    with pytest.raises(SystemExit) as stopped:
+        train_in_process(module, tmp_path, total_timesteps=256, num_steps=128, num_minibatches=4, update_epochs=1)
+    message = str(stopped.value.code)
+    assert message.startswith("error: the Agent's get_action_and_value(x) raises NotImplementedError"), message
+
+
+def test_an_edit_of_get_action_and_value_on_a_few_states_stops_the_run(tmp_path, monkeypatch):
+    """The update scores the states past a threshold (about 1 in 100 of them) 3x as wide: every state of the
+    rollout is checked, so the first iteration stops (32 states let such an edit train to the end)."""
+    module = load_script("rpo_continuous.py")
+
+    class FewWider(module.Agent):
+        def get_action_and_value(self, x, action=None):
+            action, logprob, entropy, value = super().get_action_and_value(x, action)
+            probs = self.get_dist(x, perturb=False)
+            wider = torch.distributions.Normal(probs.loc, probs.scale * 3).log_prob(action).sum(1)
+            return action, torch.where(x[:, 0].abs() > 2.3, wider, logprob), entropy, value
+
+    monkeypatch.setattr(module, "Agent", FewWider)
+    with pytest.raises(SystemExit) as stopped:
+        train_in_process(module, tmp_path, total_timesteps=1024, num_steps=512, num_minibatches=4, update_epochs=1,
+                         rpo_alpha=0.0)
+    assert str(stopped.value.code).startswith("error: the Agent's methods disagree: get_action_and_value(x"), \
+        stopped.value.code
+
+
+def test_an_actor_ending_in_tanh_saves_its_model(tmp_path, monkeypatch):
+    """A bounded mean (actor_mean ending in nn.Tanh): the model's sizes come from the envs, not the last layer."""
+    module = load_script("rpo_continuous.py")
+
+    class Bounded(module.Agent):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            self.actor_mean.append(torch.nn.Tanh())
+
+    monkeypatch.setattr(module, "Agent", Bounded)
+    run_dir = train_in_process(module, tmp_path, total_timesteps=256, num_steps=128, num_minibatches=4,
+                               update_epochs=1, save_model=True, eval_episodes=1)
+    assert json.loads((run_dir / "status.json").read_text())["state"] == "finished"
+    saved = torch.load(run_dir / "model.pt", weights_only=False)
+    assert (saved["obs_dim"], saved["action_dim"]) == (3, 1)
 
 
 def test_an_independent_distribution_in_get_dist_stops_in_one_line(tmp_path, monkeypatch):
@@ -415,12 +472,14 @@ def test_evaluation_acts_with_the_mode_where_the_mean_is_undefined():
     (["drac"], ["--drac-coef", "0"], "--drac-coef"),  # DrAC without its regularizer
     (["rad"], ["--aug-low", "1", "--aug-high", "1"], "--aug-low"),  # RAD without augmentation: PPO
 ])
+
 def test_a_sweep_refuses_a_flag_that_changes_what_any_method_is(methods, extra, name, tmp_path):
     result = run_sweep("--methods", *methods, "--env-ids", "Pendulum-v1", "--seeds", "1", "--dry-run", "--", *extra,
                        cwd=tmp_path)
     assert result.returncode != 0
     (line,) = result.stderr.strip().splitlines()
     assert line.startswith(f"error: the flags after -- change {name}, ") and "Traceback" not in result.stderr, line
+
 
 
 # ---- threads, resumes and what a run says ----------------------------------------------------------------------------
@@ -474,6 +533,29 @@ def test_a_resume_with_nothing_to_do_repairs_a_stale_status(tmp_path):
     assert again.returncode == 0 and "nothing to do" in again.stdout, again.stderr[-2000:]
     repaired = json.loads(status_path.read_text())
     assert (repaired["state"], repaired["iteration"], repaired["global_step"]) == ("stopped_early", 3, 384)
+
+
+
+def test_a_resume_with_nothing_to_do_leaves_an_interrupted_run_s_status_as_it_is(tmp_path):
+    """A run stopped by a signal says "interrupted" at its checkpoint: a resume with a --stop-after it has passed
+    has nothing to do and rewrites nothing (it rewrote the state, --stop-after and the writer)."""
+    env = {**os.environ, "PYTHONWARNINGS": "ignore"}
+    a = subprocess.Popen([sys.executable, str(ROOT / "rpo_continuous.py"), *PENDULUM, "--total-timesteps", "2000000",
+                          "--checkpoint-every", "1"], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not any(
+            (json.loads(p.read_text()) if p.stat().st_size else {}).get("iteration", 0) >= 2
+            for p in (tmp_path / "runs").glob("*/status.json")):
+        time.sleep(0.2)
+    a.send_signal(signal.SIGTERM)
+    a.wait(timeout=120)
+    (run_dir,) = run_dirs(tmp_path / "runs")
+    assert json.loads((run_dir / "status.json").read_text())["state"] == "interrupted"
+    before = files_of(run_dir)
+    again = run_script("rpo_continuous.py", "--resume", str(run_dir), "--stop-after", "128", cwd=tmp_path)
+    assert again.returncode == 0 and "nothing to do" in again.stdout, again.stderr[-2000:]
+    assert files_of(run_dir) == before
 
 
 def test_a_resume_that_writes_names_itself_at_once(tmp_path):
