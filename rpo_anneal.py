@@ -1083,9 +1083,9 @@ def check_rollout(agent, policy, b_obs, b_dist, b_actions):
     numpy_policy = getattr(policy, "numpy_policy", None)
     if numpy_policy is not None:  # 64 rows a call, as rollout_policy's check (numpy's matmul threads past that)
         x = b_obs.cpu().numpy()
-        zeros = np.zeros((len(x), b_dist.loc.shape[-1]), dtype=np.float32) if hasattr(b_dist, "loc") else None
         agree = np.zeros(len(x), dtype=bool)
-        if type(b_dist) in FAMILIES and zeros is not None:
+        if type(b_dist) in FAMILIES:  # the location-scale families numpy samples
+            zeros = np.zeros((len(x), b_dist.loc.shape[-1]), dtype=np.float32)
             loc = np.concatenate([numpy_policy(x[i:i + 64], zeros[i:i + 64]) for i in range(0, len(x), 64)])
             unit = np.concatenate([numpy_policy(x[i:i + 64], zeros[i:i + 64] + 1) for i in range(0, len(x), 64)])
             agree = (np.isclose(loc, b_dist.loc.cpu().numpy(), rtol=1e-4, atol=1e-5)

@@ -291,11 +291,11 @@ SWEEP_SETS = {"env_id": "--env-ids", "seed": "--seeds", "total_timesteps": "--to
               "resume": "a rerun (it resumes by itself)"}
 
 
-# the fields that make a method what its label says: a flag after `--` may not change them, whatever the method
-# (`--methods rpo -- --rpo-alpha 0` would train PPO labelled rpo); a named method carries each value
-# what a method is: RPO's alpha, the distribution, the entropy bonus, and every field a variant script adds to
-# ppo_continuous.py's Args that sets its algorithm (RAD's and DrAC's; tests/test_trust.py checks that each added
-# field is here or named there as not defining: the entropy sweep's --ent-coefs names each of its runs itself)
+# the fields that make a method what its label says, which a flag after `--` may not change whatever the method
+# (`--methods rpo -- --rpo-alpha 0` would train PPO labelled rpo): RPO's alpha, the distribution, the entropy bonus,
+# and every field a variant script adds to ppo_continuous.py's Args that sets its algorithm (RAD's and DrAC's;
+# tests/test_trust.py checks that each added field is here or named there as not defining: the entropy sweep's
+# --ent-coefs names each of its runs itself)
 DEFINING = ("rpo_alpha", "dist", "ent_coef", "method", "drac_coef", "aug_low", "aug_high")
 
 

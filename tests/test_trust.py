@@ -96,6 +96,11 @@ def edited_agent(module, edit):
     from torch.distributions import Laplace, Normal
 
     class Edited(module.Agent):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            if edit in ("relu_in_actor_mean", "critic"):  # the first hidden layer's tanh made a ReLU
+                getattr(self, "actor_mean" if edit == "relu_in_actor_mean" else "critic")[1] = torch.nn.ReLU()
+
         def get_dist(self, x, perturb=False):
             dist = super().get_dist(x, perturb)
             if edit == "laplace_in_get_dist":
@@ -117,22 +122,6 @@ def edited_agent(module, edit):
         def get_value(self, x):
             return super().get_value(x) * (2 if edit == "get_value" else 1)
 
-    if edit == "relu_in_actor_mean":
-        original = Edited.__init__
-
-        def __init__(self, *args, **kwargs):
-            original(self, *args, **kwargs)
-            self.actor_mean[1] = torch.nn.ReLU()
-
-        Edited.__init__ = __init__
-    if edit == "critic":
-        original = Edited.__init__
-
-        def __init__(self, *args, **kwargs):
-            original(self, *args, **kwargs)
-            self.critic[1] = torch.nn.ReLU()
-
-        Edited.__init__ = __init__
     return Edited
 
 
