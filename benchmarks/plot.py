@@ -929,11 +929,23 @@ def aggregate_rows(rly, metrics, matrices, methods, reps):
             for m in methods for i, name in enumerate(SCORE_METRICS)]
     pairs = {f"{a},{b}": (matrices[a], matrices[b]) for a, b in improvement_pairs(methods)}
     if pairs:
-        p_point, p_interval = bootstrap(rly, pairs, metrics.probability_of_improvement, reps, rng, "P(improvement)",
+        p_point, p_interval = bootstrap(rly, pairs, probability_of_improvement, reps, rng, "P(improvement)",
                                          "pair")
         rows += [(pair.replace(",", " > "), "P(improvement)", float(p_point[pair]), *p_interval[pair].reshape(2))
                  for pair in pairs]
     return rows
+
+
+def probability_of_improvement(scores_x, scores_y):
+    """rliable's metrics.probability_of_improvement, the same floats: each task's Mann-Whitney U of X over Y (pairs X
+    wins, ties counting half) over the pairs' count, averaged over tasks (NaN where a task has a NaN score). rliable
+    calls scipy's mannwhitneyu for every task of every resample, p-value included: 48 tasks took 560 s at 10,000
+    resamples; this counts the same U for all tasks at once."""
+    x, y = scores_x[:, None, :], scores_y[None, :, :]
+    wins = (x > y).sum(axis=(0, 1)) + 0.5 * (x == y).sum(axis=(0, 1))
+    task_probabilities = wins / (scores_x.shape[0] * scores_y.shape[0])
+    task_probabilities[np.isnan(scores_x).any(axis=0) | np.isnan(scores_y).any(axis=0)] = np.nan
+    return np.mean(task_probabilities)
 
 
 def aggregate_caption(matrices, tasks, progress, normalized, at=None):

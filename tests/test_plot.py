@@ -738,3 +738,36 @@ def test_aggregate_figures_state_their_budget_and_keep_labels_apart(tmp_path, mo
     low, high = improvement.get_xlim()
     assert low <= 0 and high >= 1 and high - low < 1.1  # not 0.95-1.05 around its one point
     assert "1 seed, no interval" in [t.get_text() for t in improvement.texts]
+
+
+def test_probability_of_improvement_is_rliables_to_the_bit_and_fast():
+    """plot.probability_of_improvement against rliable's (scipy's Mann-Whitney U per task): the same float on score
+    matrices with ties, identical columns (rliable's 0.5), unequal run counts, one run and a NaN; and at 48 tasks
+    of 2 runs a call 20x faster or more (the bootstrap calls it once a resample)."""
+    import time
+
+    from rliable import metrics
+
+    from benchmarks import plot
+
+    rng = np.random.default_rng(0)
+    for runs_x, runs_y, tasks in ((3, 3, 5), (2, 4, 7), (1, 1, 6), (10, 3, 48), (2, 2, 48)):
+        for _ in range(20):
+            x = rng.integers(0, 4, (runs_x, tasks)).astype(float) / 4  # ties within and across
+            y = rng.integers(0, 4, (runs_y, tasks)).astype(float) / 4
+            if runs_x == runs_y:
+                y[:, 0] = x[:, 0]  # rliable's identical-columns branch
+            assert plot.probability_of_improvement(x, y) == metrics.probability_of_improvement(x, y)
+            continuous = rng.normal(size=(runs_x, tasks)), rng.normal(size=(runs_y, tasks))
+            assert plot.probability_of_improvement(*continuous) == metrics.probability_of_improvement(*continuous)
+    x, y = rng.normal(size=(3, 4)), rng.normal(size=(3, 4))
+    x[1, 2] = np.nan
+    assert np.isnan(plot.probability_of_improvement(x, y)) and np.isnan(metrics.probability_of_improvement(x, y))
+    x, y = rng.normal(size=(2, 48)), rng.normal(size=(2, 48))
+    timings = []
+    for func in (metrics.probability_of_improvement, plot.probability_of_improvement):
+        start = time.perf_counter()
+        for _ in range(50):
+            func(x, y)
+        timings.append(time.perf_counter() - start)
+    assert timings[0] > 20 * timings[1], timings
