@@ -27,10 +27,10 @@ no time stamp, so a rebuild writes the same bytes. Writes into OUT besides:
   "PPO + Laplace"); a method family keeps one colour (PPO's blue, RPO's red) and its variants a line style, a
   sweep's coefficients (`..._ent<c>`, `..._alpha<a>`) take colours ordered by value. With `--reference`, each
   published final return of a method drawn is a short band (mean ± std) with a marker at its panel's right edge,
-  "PPO: CleanRL, 8.0M final" in the legend. A tick at a panel's bottom marks where a run resumed (an iteration's
-  wall time RESUME_GAP times its run's median and at least RESUME_SECONDS). One or two tasks get panels of their
-  own size; more than GRID_TASKS a grid of GRID_COLUMNS small panels titled without "dm_control/" and "-v0", and
-  one legend below;
+  "PPO: CleanRL, 8.0M final" in the legend. A tick at a panel's bottom marks where a run paused or resumed (an
+  iteration's wall time RESUME_GAP times its run's median and at least RESUME_SECONDS). One or two tasks get panels
+  of their own size; more than GRID_TASKS a grid of GRID_COLUMNS small panels titled without "dm_control/" and
+  "-v0"; more than one task, one legend below the panels;
 - `table.md`, `table.csv`: the return per task and method, Table-3 style: each run's mean episodic return over the
   last tenth of its steps, (0.9 X, X], X the step the run reached (its last logged step of any tag: its last
   iteration's), mean ± std over seeds (see WINDOW; a run with no episode there counts for none); table.csv also the
@@ -522,9 +522,9 @@ def plot_curves(runs, tag, ylabel, path, smooth, progress=None, references=None,
     colors, shared, published = colors_of(methods), {}, {}
     ends = {t: max(last_step(s) for (task, _), seeds in runs.items() if task == t for s in seeds.values())
             for t in tasks}
-    one_legend = grid or len(methods) > 6  # then one legend for the figure, which the panels' would cover
+    one_legend = len(tasks) > 1 or len(methods) > 6  # one for the figure, below: a panel's own covers its curves
     resumed = matplotlib.lines.Line2D([], [], color="0.3", ls="none", marker="|", ms=10, mew=1.5,
-                                      label="a run resumed here (a gap in its iterations' wall times)")
+                                      label="a run paused or resumed here (a gap in its iterations' wall times)")
     any_resumed = False
     for ax, task in zip(axes.flat, tasks):
         panel_resumed = False

@@ -580,7 +580,7 @@ def test_curves_show_references_at_the_right_edge_clip_bands_and_mark_resumes(tm
     """returns.png: a --reference value (at 8M, beyond the 1,000 steps drawn) is a labelled marker at its panel's
     right edge in its method's colour, inside the y-range; a DeepMind Control return band stays in [0, 1000] (a
     task with no known range is not clipped); a run whose iterations' wall times jump marks the step it resumed at;
-    the legends use the paper's names."""
+    the legend, one below the panels, uses the paper's names."""
     import matplotlib.colors
     import pandas as pd
 
@@ -613,9 +613,10 @@ def test_curves_show_references_at_the_right_edge_clip_bands_and_mark_resumes(tm
     assert max(c.get_paths()[0].vertices[:, 1].max() for c in other_ax.collections) > 1000  # no range: not cut
     ticks = [line for line in dmc_ax.lines if line.get_marker() == "|"]
     assert [list(t.get_xdata()) for t in ticks] == [[500]]
-    labels = [t.get_text() for t in dmc_ax.get_legend().get_texts()]
+    assert dmc_ax.get_legend() is None is other_ax.get_legend()  # two panels: one legend, below, covering no curve
+    labels = [t.get_text() for t in figures["r.png"].legends[0].get_texts()]
     assert labels == ["PPO, 2 seeds", "RPO-Annealing, 2 seeds", "PPO: CleanRL, 8.0M final",
-                      "a run resumed here (a gap in its iterations' wall times)"]
+                      "a run paused or resumed here (a gap in its iterations' wall times)"]
     curves = {line.get_label(): line for line in dmc_ax.lines}  # RPO-Annealing: RPO's red, dashed
     assert [(curves[k].get_color(), curves[k].get_linestyle()) for k in labels[:2]] == [("tab:blue", "-"),
                                                                                         ("tab:red", "--")]
@@ -771,3 +772,33 @@ def test_probability_of_improvement_is_rliables_to_the_bit_and_fast():
             func(x, y)
         timings.append(time.perf_counter() - start)
     assert timings[0] > 20 * timings[1], timings
+
+
+# Every committed results folder with per-run data, and the options its README's plot.py command was run with
+# (run from the repository's root: the reference's path is part of the tables)
+REBUILT = {"dmc-48": ["--smooth", "10", "--at", "500000", "1000000", "--aggregate-at", "500000", "1000000",
+                      "--reference", "benchmarks/results/dmc-48/cleanrl-8m.csv"]}
+
+
+@pytest.mark.parametrize("name", sorted(REBUILT))
+def test_a_committed_results_folder_is_rebuilt_from_its_own_data(name, tmp_path, monkeypatch):
+    """plot.py --data on the committed folder, with the options its README gives, writes every table and csv
+    (and the data) byte for byte as committed, and the same set of figures; its README's command has those options.
+    Every folder holding per-run data is one REBUILT names."""
+    from benchmarks import plot
+
+    results = ROOT / "benchmarks" / "results"
+    assert sorted(p.parent.name for p in results.glob("*/episodes.csv.gz")) == sorted(REBUILT)
+    folder = results / name
+    options = REBUILT[name]
+    readme = " ".join((folder / "README.md").read_text().replace("\\\n", " ").split())  # a command's lines joined
+    assert f"python benchmarks/plot.py --data benchmarks/results/{name} --out " in readme
+    assert " ".join(options) in readme
+    monkeypatch.chdir(ROOT)
+    assert plot.main(["--data", f"benchmarks/results/{name}", "--out", str(tmp_path), *options]) == 0
+    committed = {p.name: p.read_bytes() for p in folder.iterdir() if plot.is_plot_output(p.name)}
+    rebuilt = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    assert set(rebuilt) == set(committed)
+    figures = {n for n in committed if n.endswith(".png")}  # matplotlib's bytes vary with its version and fonts
+    assert {"table.md", "table.csv", "aggregates.csv", "aggregates_at.csv", "at_steps.csv"} <= set(committed)
+    assert {n: rebuilt[n] for n in set(committed) - figures} == {n: committed[n] for n in set(committed) - figures}
