@@ -18,7 +18,7 @@ data:
   `losses/approx_kl`, `losses/clipfrac`, `charts/learning_rate`, `charts/rpo_alpha`, `charts/SPS`, ...);
 - `runs.csv`'s first columns: run, task, method, seed and status.json's total_timesteps, stop_after and state.
 Values are float32 as TensorBoard stores them, written `%.9g`; rows sorted by task, method, seed, step; gzip with
-no time stamp, so a rebuild writes the same bytes. Writes into OUT besides:
+a fixed header (gzip_bytes), so a rebuild writes the same bytes. Writes into OUT besides:
 - `returns.png`, `entropy.png`: `charts/episodic_return` and `losses/entropy` (nats, summed over action
   dimensions) against timesteps, one panel per task, each its own x-range (0 to the furthest step its runs
   reached, said in its title when panels differ), mean over seeds with a band of one sample standard deviation
@@ -68,6 +68,7 @@ import argparse
 import csv
 import json
 import re
+import struct
 import sys
 import textwrap
 import warnings
@@ -254,18 +255,23 @@ def read_events(root, env_ids=None, methods=None):
 def encode(data):
     """{file name: bytes} of the data's tables: gzip CSV with fixed float formats, the same bytes every time; a tag
     no run kept has no column (as in the events of those runs alone)."""
-    import gzip
-
     def csv_bytes(frame):
         text = frame.copy()
         for column in text.columns[text.dtypes.map(lambda d: d.kind == "f")]:
             fmt = FORMATS.get(column, FLOAT_FORMAT)
             text[column] = [fmt % v if np.isfinite(v) else "" for v in text[column]]
-        return gzip.compress(text.to_csv(index=False, lineterminator="\n").encode(), mtime=0)
+        return gzip_bytes(text.to_csv(index=False, lineterminator="\n").encode())
 
     tags = data.iterations.columns[len(ITERATION_COLUMNS):]
     iterations = data.iterations.drop(columns=[t for t in tags if data.iterations[t].isna().all()])
     return dict(zip(DATA_FILES, map(csv_bytes, (data.episodes, iterations))))
+
+
+def gzip_bytes(raw):
+    """raw as a gzip file of a fixed header (no name, mtime 0, OS 255: unknown): gzip.compress's own header differs
+    between Python versions (its OS byte is 3 on 3.11, 255 on 3.13)."""
+    trailer = struct.pack("<LL", zlib.crc32(raw), len(raw) & 0xFFFFFFFF)
+    return b"\x1f\x8b\x08\x00\x00\x00\x00\x00\x02\xff" + zlib.compress(raw, level=9, wbits=-15) + trailer
 
 
 def decode(files, runs):
@@ -347,7 +353,7 @@ def status_of(run_dir):
 
 
 def short(steps):
-    return f"{steps / 1e6:.1f}M" if steps >= 1e6 else f"{steps / 1e3:.1f}k" if steps >= 1e3 else str(steps)
+    return f"{steps / 1e6:.1f}M" if steps >= 1e6 else f"{steps / 1e3:.1f}k" if steps >= 1e3 else f"{steps:g}"
 
 
 def stopped_note(progress, task, method):
@@ -504,8 +510,8 @@ def draw_reference(ax, task, mean, std, color, label):
 def plot_curves(runs, tag, ylabel, path, smooth, progress=None, references=None, resumes=None):
     """One panel per task (each its own x-range, 0 to the furthest step its runs reached), each method's mean over
     seeds with a band of one sample std (clipped to the task's return range on returns), `references`' published
-    finals at the right edge (read_reference's), and a tick at the bottom where a run resumed (`resumes`,
-    resume_steps')."""
+    finals at the right edge (read_reference's), and a tick at the bottom where a run paused or resumed
+    (`resumes`, resume_steps')."""
     import matplotlib.lines
     import matplotlib.ticker
     import matplotlib.transforms
@@ -585,7 +591,7 @@ def plot_curves(runs, tag, ylabel, path, smooth, progress=None, references=None,
         # each task's note: never a shorter finished run
         labels = [seeds_label(m, n, ", ".join(sorted(notes))) for m, (_, n, notes) in shared.items()]
         labels += list(published) + [resumed.get_label()] * any_resumed
-        fig.legend(handles, labels, loc="outside lower center", ncol=min(4, len(handles)), fontsize=8)
+        fit_legend(fig, handles, labels)
     title = "mean over seeds ± one sample std (ddof 1)" + (f", running mean of {smooth}" if smooth > 1 else "")
     if any(stopped_note(progress or {}, t, m) for t, m in runs):
         title += f"; {STOPPED}"
@@ -593,6 +599,16 @@ def plot_curves(runs, tag, ylabel, path, smooth, progress=None, references=None,
     fig.suptitle(textwrap.fill(f"{ylabel}: {title}", int(width * cols * 11)), fontsize=9)
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def fit_legend(fig, handles, labels, most=4):
+    """A legend below the figure's panels in as many columns (up to `most`) as fit its width."""
+    for ncol in range(min(most, len(handles)), 0, -1):
+        legend = fig.legend(handles, labels, loc="outside lower center", ncol=ncol, fontsize=8)
+        fig.canvas.draw()  # the layout, to measure the legend
+        if ncol == 1 or legend.get_window_extent().width <= fig.bbox.width:
+            return legend
+        legend.remove()
 
 
 def table_rows(runs):
@@ -937,10 +953,10 @@ def aggregate_rows(rly, metrics, matrices, methods, reps):
 
 
 def probability_of_improvement(scores_x, scores_y):
-    """rliable's metrics.probability_of_improvement, the same floats: each task's Mann-Whitney U of X over Y (pairs X
-    wins, ties counting half) over the pairs' count, averaged over tasks (NaN where a task has a NaN score). rliable
-    calls scipy's mannwhitneyu for every task of every resample, p-value included: 48 tasks took 560 s at 10,000
-    resamples; this counts the same U for all tasks at once."""
+    """rliable's metrics.probability_of_improvement, the same floats of float64 scores (plot.py's): each task's
+    Mann-Whitney U of X over Y (pairs X wins, ties counting half) over the pairs' count, averaged over tasks (NaN
+    where a task has a NaN score). rliable calls scipy's mannwhitneyu for every task of every resample, p-value
+    included: 48 tasks took 560 s at 10,000 resamples; this counts the same U for all tasks at once."""
     x, y = scores_x[:, None, :], scores_y[None, :, :]
     wins = (x > y).sum(axis=(0, 1)) + 0.5 * (x == y).sum(axis=(0, 1))
     task_probabilities = wins / (scores_x.shape[0] * scores_y.shape[0])
@@ -950,7 +966,7 @@ def probability_of_improvement(scores_x, scores_y):
 
 def aggregate_caption(matrices, tasks, progress, normalized, at=None):
     """The line a figure of aggregates states: its tasks, budget (the steps its runs reached or `at`, of their
-    schedule), seeds and normalization (normalized_scores' words)."""
+    schedule), the return's window, seeds and normalization (normalized_scores' words)."""
     keys = [k for k in progress if k[0] in tasks and k[1] in matrices]
     lasts = [progress[k][0] for k in keys]
     totals = sorted({progress[k][1] for k in keys if progress[k][1]})
@@ -960,6 +976,8 @@ def aggregate_caption(matrices, tasks, progress, normalized, at=None):
         parts.append(f"at {short(at)}{of}")
     elif lasts:  # plot.py's progress of the runs: without it (a caller's own runs) no budget to state
         parts.append(f"runs reached {' to '.join(dict.fromkeys([short(min(lasts)), short(max(lasts))]))}{of}")
+    parts.append(f"each run's mean return over ({short(0.9 * at)}, {short(at)}]" if at else
+                 "each run's mean return over the last tenth of its steps")
     seeds = sorted({m.shape[0] for m in matrices.values()})
     parts.append(f"{seeds[0]} seed{'s' * (seeds[0] != 1)} a task" if len(seeds) == 1 else
                  "seeds a task: " + ", ".join(f"{display_name(m)} {v.shape[0]}" for m, v in matrices.items()))
@@ -1031,7 +1049,10 @@ def plot_aggregates(groups, methods, path, reps):
                 _, _, v, lo, hi = next(r for r in rows if r[:2] == (method, metric))
                 ax.plot([lo, hi], [y, y], color=colors[method], lw=6, alpha=0.5, solid_capstyle="butt")
                 ax.plot([v], [y], color="k", marker="|", ms=12, mew=2)
-            ax.margins(x=0.1)
+            # the whole of the normalized scale (wider only where a score or interval leaves it): a difference
+            # reads at its size, not at the width of a panel fitted to it
+            values = [x for r in rows if r[0] in methods for x in r[2:]]
+            ax.set_xlim(min(0.0, *values) - 0.02, max(1.0, *values) + 0.02)
             for y, method in enumerate(methods[::-1]):
                 if matrices[method].shape[0] == 1:  # every resample the same
                     note_no_interval(ax, next(r for r in rows if r[:2] == (method, metric))[2], y)
@@ -1042,8 +1063,10 @@ def plot_aggregates(groups, methods, path, reps):
             ax.tick_params(axis="x", labelsize=8)
         row.supxlabel("normalized score", fontsize=9)
         row.suptitle(textwrap.fill(caption, 130), fontsize=8)
-    fig.suptitle(f"rliable's aggregates: point estimate (black) and 95% stratified-bootstrap interval ({reps} "
-                 "resamples)", fontsize=10)
+    any_interval = any(m.shape[0] > 1 for *_, matrices, _ in groups for m in matrices.values())
+    fig.suptitle("rliable's aggregates: point estimate (black)" + (
+        f" and 95% stratified-bootstrap interval ({reps} resamples)" if any_interval else
+        "; one seed a task: no interval"), fontsize=10)
     fig.savefig(path, dpi=110)
     plt.close(fig)
 

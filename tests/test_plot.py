@@ -490,6 +490,8 @@ def test_every_table_is_rebuilt_byte_for_byte_from_the_exported_data_alone(tmp_p
             "coefficients.csv", "at_steps.csv", "aggregates.csv", "returns.png", "aggregates.png",
             "aggregates_at.md", "aggregates_at.png"} <= set(exported)
     assert contents("b") == exported  # two exports: the same bytes
+    # gzip's header fixed (no name, mtime 0, OS 255): gzip.compress's OS byte differs between Python versions
+    assert {exported[name][:10] for name in plot.DATA_FILES} == {b"\x1f\x8b\x08\x00\x00\x00\x00\x00\x02\xff"}
     # as logged: T-v0 ppo seed 1's episodes, the two at step 350 in their order, and every iteration's scalars
     episodes = pd_read(exported["episodes.csv.gz"])
     assert list(episodes.columns) == ["run", "task", "method", "seed", "step", "return", "length"]
@@ -617,6 +619,11 @@ def test_curves_show_references_at_the_right_edge_clip_bands_and_mark_resumes(tm
     labels = [t.get_text() for t in figures["r.png"].legends[0].get_texts()]
     assert labels == ["PPO, 2 seeds", "RPO-Annealing, 2 seeds", "PPO: CleanRL, 8.0M final",
                       "a run paused or resumed here (a gap in its iterations' wall times)"]
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    FigureCanvasAgg(figures["r.png"]).draw()  # laid out again as saved
+    legend = figures["r.png"].legends[0].get_window_extent()
+    assert 0 <= legend.x0 and legend.x1 <= figures["r.png"].bbox.width  # two panels' width holds it whole
     curves = {line.get_label(): line for line in dmc_ax.lines}  # RPO-Annealing: RPO's red, dashed
     assert [(curves[k].get_color(), curves[k].get_linestyle()) for k in labels[:2]] == [("tab:blue", "-"),
                                                                                         ("tab:red", "--")]
@@ -699,7 +706,8 @@ def test_aggregates_at_steps_are_rliables_of_each_runs_window_there(tmp_path, mo
     assert float(rows[500, "rpo > ppo", "P(improvement)"]["estimate"]) == 1.0
     assert "## at 500 steps" in md and "## at 1.0k steps" in md and "(450, 500]" in md
     said = " ".join(t.get_text() for t in figures["aggregates_at.png"].findobj(matplotlib.text.Text))
-    assert "2 tasks; at 500 of 8k steps; 2 seeds a task; DeepMind Control return / 1000" in " ".join(said.split())
+    assert ("2 tasks; at 500 of 8k steps; each run's mean return over (450, 500]; 2 seeds a task; DeepMind Control "
+            "return / 1000") in " ".join(said.split())
     (tmp_path / "plain").mkdir()
     plot.aggregates(runs, ["ppo", "rpo"], tmp_path / "plain", 200, progress)
     assert "| rpo | optimality gap |" in (tmp_path / "plain" / "aggregates.md").read_text()
@@ -723,13 +731,18 @@ def test_aggregate_figures_state_their_budget_and_keep_labels_apart(tmp_path, mo
         FigureCanvasAgg(fig).draw()  # laid out again as saved: pyplot's close took its canvas
         renderer = fig.canvas.get_renderer()
         said = " ".join(" ".join(t.get_text() for t in fig.findobj(matplotlib.text.Text)).split())
-        assert "2 tasks; runs reached 1.0k of 8k steps; 2 seeds a task; DeepMind Control return / 1000" in said, said
+        assert ("2 tasks; runs reached 1.0k of 8k steps; each run's mean return over the last tenth of its steps; "
+                "2 seeds a task; DeepMind Control return / 1000") in said, said
         ticks = [label.get_window_extent(renderer) for ax in fig.axes for label in ax.get_xticklabels()
                  if label.get_text()]
         xlabels = [t for t in fig.findobj(matplotlib.text.Text)
                    if t.get_text() in ("normalized score", "probability of improvement (0.5: neither)")]
         assert ticks and xlabels
         assert not any(x.get_window_extent(renderer).overlaps(tick) for x in xlabels for tick in ticks)
+    for ax in figures["aggregates.png"].axes:  # the whole normalized scale, not a span fitted to the estimates
+        low, high = ax.get_xlim()
+        assert low <= 0 and high >= 1 and high - low < 1.1
+    assert "95% stratified-bootstrap interval" in figures["aggregates.png"]._suptitle.get_text()
     improvement, = figures["improvement.png"].axes
     assert [t.get_text() for t in improvement.get_yticklabels()][::-1] == [
         "P(RPO (alpha 0.5) > PPO)", "P(RPO (alpha 0.5) > RPO (alpha 0.01))", "P(RPO (alpha 0.01) > PPO)"]
@@ -739,6 +752,7 @@ def test_aggregate_figures_state_their_budget_and_keep_labels_apart(tmp_path, mo
     low, high = improvement.get_xlim()
     assert low <= 0 and high >= 1 and high - low < 1.1  # not 0.95-1.05 around its one point
     assert "1 seed, no interval" in [t.get_text() for t in improvement.texts]
+    assert figures["aggregates.png"]._suptitle.get_text().endswith("one seed a task: no interval")
 
 
 def test_probability_of_improvement_is_rliables_to_the_bit_and_fast():
@@ -775,16 +789,20 @@ def test_probability_of_improvement_is_rliables_to_the_bit_and_fast():
 
 
 # Every committed results folder with per-run data, and the options its README's plot.py command was run with
-# (run from the repository's root: the reference's path is part of the tables)
+# (from the repository's root, as the README's relative paths are)
 REBUILT = {"dmc-48": ["--smooth", "10", "--at", "500000", "1000000", "--aggregate-at", "500000", "1000000",
                       "--reference", "benchmarks/results/dmc-48/cleanrl-8m.csv"]}
 
 
 @pytest.mark.parametrize("name", sorted(REBUILT))
 def test_a_committed_results_folder_is_rebuilt_from_its_own_data(name, tmp_path, monkeypatch):
-    """plot.py --data on the committed folder, with the options its README gives, writes every table and csv
-    (and the data) byte for byte as committed, and the same set of figures; its README's command has those options.
-    Every folder holding per-run data is one REBUILT names."""
+    """plot.py --data on the committed folder, with the options its README gives, writes every table and csv byte
+    for byte as committed, the data's CSVs the same (their deflate bytes are zlib's, which may differ between
+    builds), and the same figures: byte for byte under the matplotlib that drew them (its version is in each PNG),
+    else the same set. Its README's command has those options. Every folder holding per-run data is one REBUILT
+    names."""
+    import matplotlib
+
     from benchmarks import plot
 
     results = ROOT / "benchmarks" / "results"
@@ -799,6 +817,11 @@ def test_a_committed_results_folder_is_rebuilt_from_its_own_data(name, tmp_path,
     committed = {p.name: p.read_bytes() for p in folder.iterdir() if plot.is_plot_output(p.name)}
     rebuilt = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
     assert set(rebuilt) == set(committed)
-    figures = {n for n in committed if n.endswith(".png")}  # matplotlib's bytes vary with its version and fonts
     assert {"table.md", "table.csv", "aggregates.csv", "aggregates_at.csv", "at_steps.csv"} <= set(committed)
-    assert {n: rebuilt[n] for n in set(committed) - figures} == {n: committed[n] for n in set(committed) - figures}
+
+    def readable(name, blob):
+        return gzip.decompress(blob) if name.endswith(".gz") else blob
+
+    drawn_here = f"Matplotlib version{matplotlib.__version__},".encode()
+    same = {n for n in committed if not n.endswith(".png") or drawn_here in committed[n]}
+    assert {n: readable(n, rebuilt[n]) for n in same} == {n: readable(n, committed[n]) for n in same}
