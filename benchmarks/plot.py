@@ -18,7 +18,8 @@ data:
   `losses/approx_kl`, `losses/clipfrac`, `charts/learning_rate`, `charts/rpo_alpha`, `charts/SPS`, ...);
 - `runs.csv`'s first columns: run, task, method, seed and status.json's total_timesteps, stop_after and state.
 Values are float32 as TensorBoard stores them, written `%.9g`; rows sorted by task, method, seed, step; gzip with
-a fixed header (gzip_bytes), so a rebuild writes the same bytes. Writes into OUT besides:
+a fixed header (gzip_bytes), so a rebuild writes the same bytes (with the same zlib: another build's deflate may
+differ, never the CSV inside). Writes into OUT besides:
 - `returns.png`, `entropy.png`: `charts/episodic_return` and `losses/entropy` (nats, summed over action
   dimensions) against timesteps, one panel per task, each its own x-range (0 to the furthest step its runs
   reached, said in its title when panels differ), mean over seeds with a band of one sample standard deviation
@@ -30,7 +31,7 @@ a fixed header (gzip_bytes), so a rebuild writes the same bytes. Writes into OUT
   "PPO: CleanRL, 8.0M final" in the legend. A tick at a panel's bottom marks where a run paused or resumed (an
   iteration's wall time RESUME_GAP times its run's median and at least RESUME_SECONDS). One or two tasks get panels
   of their own size; more than GRID_TASKS a grid of GRID_COLUMNS small panels titled without "dm_control/" and
-  "-v0"; more than one task, one legend below the panels;
+  "-v0"; more than one task (or more than six methods), one legend below the panels;
 - `table.md`, `table.csv`: the return per task and method, Table-3 style: each run's mean episodic return over the
   last tenth of its steps, (0.9 X, X], X the step the run reached (its last logged step of any tag: its last
   iteration's), mean ± std over seeds (see WINDOW; a run with no episode there counts for none); table.csv also the
@@ -359,11 +360,23 @@ def short(steps):
 def stopped_note(progress, task, method):
     """"1.0M of 8M steps" when a seed of (task, method) stopped before its schedule's end, else "": the least step
     any stopped seed reached, of the largest schedule among the stopped seeds (seeds of one job share a schedule)."""
-    stopped = [(last, total) for (t, m, _), (last, total, state) in progress.items()
-               if (t, m) == (task, method) and total and state != "finished"]
-    if not stopped:
+    return stopped_range(progress, [task], method)
+
+
+def stopped_range(progress, tasks, method):
+    """stopped_note of a method over several tasks (a shared legend's): "968.5k to 1.0M of 8M steps" from the
+    least of the tasks' notes to the largest, one note when they agree, "" when no seed stopped early."""
+    least, totals = set(), set()
+    for task in tasks:
+        stopped = [(last, total) for (t, m, _), (last, total, state) in progress.items()
+                   if (t, m) == (task, method) and total and state != "finished"]
+        if stopped:
+            least.add(min(last for last, _ in stopped))
+            totals.add(max(total for _, total in stopped))
+    if not least:
         return ""
-    return f"{short(min(last for last, _ in stopped))} of {schedule_text(max(total for _, total in stopped))} steps"
+    steps = " to ".join(dict.fromkeys(short(x) for x in (min(least), max(least))))
+    return f"{steps} of {schedule_text(max(totals))} steps"
 
 
 def schedule_text(total):
@@ -558,8 +571,8 @@ def plot_curves(runs, tag, ylabel, path, smooth, progress=None, references=None,
                             label=seeds_label(method, len(curves), note), lw=1.5 if not grid else 1.0)
             ax.fill_between(grid_steps, np.clip(mean - std, low, high), np.clip(mean + std, low, high),
                             color=colors[method], alpha=0.2, lw=0)
-            _, most, notes = shared.get(method, (None, 0, set()))
-            shared[method] = (line, max(len(curves), most), notes | {note} - {""})
+            _, most, drawn = shared.get(method, (None, 0, []))
+            shared[method] = (line, max(len(curves), most), drawn + [task])
             resumed_at = sorted(x for seed in seeds for x in (resumes or {}).get((task, method, seed), []))
             if resumed_at:  # x in data, y at the panel's bottom edge
                 at_bottom = matplotlib.transforms.blended_transform_factory(ax.transData, ax.transAxes)
@@ -588,8 +601,8 @@ def plot_curves(runs, tag, ylabel, path, smooth, progress=None, references=None,
     fig.supylabel(ylabel, fontsize=9 if grid else 10)  # one for the figure: a panel's own would crowd its neighbour
     if one_legend:
         handles = [line for line, _, _ in shared.values()] + list(published.values()) + [resumed] * any_resumed
-        # each task's note: never a shorter finished run
-        labels = [seeds_label(m, n, ", ".join(sorted(notes))) for m, (_, n, notes) in shared.items()]
+        # the range of the tasks' notes: never a shorter finished run
+        labels = [seeds_label(m, n, stopped_range(progress or {}, drawn, m)) for m, (_, n, drawn) in shared.items()]
         labels += list(published) + [resumed.get_label()] * any_resumed
         fit_legend(fig, handles, labels)
     title = "mean over seeds ± one sample std (ddof 1)" + (f", running mean of {smooth}" if smooth > 1 else "")
@@ -602,13 +615,23 @@ def plot_curves(runs, tag, ylabel, path, smooth, progress=None, references=None,
 
 
 def fit_legend(fig, handles, labels, most=4):
-    """A legend below the figure's panels in as many columns (up to `most`) as fit its width."""
-    for ncol in range(min(most, len(handles)), 0, -1):
-        legend = fig.legend(handles, labels, loc="outside lower center", ncol=ncol, fontsize=8)
-        fig.canvas.draw()  # the layout, to measure the legend
-        if ncol == 1 or legend.get_window_extent().width <= fig.bbox.width:
-            return legend
+    """A legend below the figure's panels in as many columns (up to `most`) as fit its width, its labels wrapped
+    to the width when one column is too wide; measured with the renderer (a legend's width does not depend on the
+    layout: no draw), placed once."""
+    renderer = fig.canvas.get_renderer()
+
+    def width(ncol, texts):
+        legend = fig.legend(handles, texts, loc="outside lower center", ncol=ncol, fontsize=8)
+        measured = legend.get_window_extent(renderer).width
         legend.remove()
+        return measured
+
+    ncol = next((n for n in range(min(most, len(handles)), 1, -1) if width(n, labels) <= fig.bbox.width), 1)
+    for chars in (None, *range(160, 19, -20)):  # one column still too wide: wrap its labels shorter
+        texts = labels if chars is None else [textwrap.fill(label, chars) for label in labels]
+        if ncol > 1 or width(1, texts) <= fig.bbox.width:
+            break
+    return fig.legend(handles, texts, loc="outside lower center", ncol=ncol, fontsize=8)
 
 
 def table_rows(runs):

@@ -824,4 +824,38 @@ def test_a_committed_results_folder_is_rebuilt_from_its_own_data(name, tmp_path,
 
     drawn_here = f"Matplotlib version{matplotlib.__version__},".encode()
     same = {n for n in committed if not n.endswith(".png") or drawn_here in committed[n]}
+    assert {committed[n][:10] for n in plot.DATA_FILES} == {b"\x1f\x8b\x08\x00\x00\x00\x00\x00\x02\xff"}
     assert {n: readable(n, rebuilt[n]) for n in same} == {n: readable(n, committed[n]) for n in same}
+
+
+def test_a_shared_legend_gives_the_range_of_the_tasks_stops_and_fits_its_figure(tmp_path, monkeypatch):
+    """20 tasks (a grid), each stopped at its own step: the shared legend says each method's range of stops
+    ("1.0k to 2.9k of 8k steps"), not the 20 notes, and lies inside the figure; a label too long for one column is
+    wrapped to the figure's width."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    from benchmarks import plot
+
+    figures = saved_figures(monkeypatch)
+    tasks = [f"dm_control/t{i:02d}-v0" for i in range(20)]
+    runs = {(t, m): {1: {"charts/episodic_return": [(0, 1.0), (1000 + 100 * i, 2.0)]}}
+            for i, t in enumerate(tasks) for m in ("ppo", "rpo")}
+    progress = {(t, m, 1): (1000 + 100 * i, 8000, "stopped_early") for i, t in enumerate(tasks) for m in ("ppo", "rpo")}
+    plot.plot_curves(runs, "charts/episodic_return", "return", tmp_path / "r.png", 1, progress)
+    fig = figures["r.png"]
+    FigureCanvasAgg(fig).draw()
+    legend = fig.legends[0]
+    assert [t.get_text() for t in legend.get_texts()] == ["PPO, 1 seed; 1.0k to 2.9k of 8k steps",
+                                                         "RPO (alpha 0.5), 1 seed; 1.0k to 2.9k of 8k steps"]
+    box = legend.get_window_extent()
+    assert 0 <= box.x0 and box.x1 <= fig.bbox.width
+    assert plot.stopped_range(progress, tasks[:1], "ppo") == plot.stopped_note(progress, tasks[0], "ppo") == (
+        "1.0k of 8k steps")
+
+    plt = plot.pyplot()
+    small = plt.figure(figsize=(3, 2))
+    line, = small.add_subplot().plot([0, 1])
+    wrapped = plot.fit_legend(small, [line], ["a label far longer than a three-inch figure is wide " * 3])
+    FigureCanvasAgg(small).draw()
+    assert "\n" in wrapped.get_texts()[0].get_text() and wrapped.get_window_extent().width <= small.bbox.width
+    plt.close(small)
