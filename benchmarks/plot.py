@@ -1067,14 +1067,14 @@ def plot_aggregates(groups, methods, path, reps):
     for row, (step, rows, caption, _, matrices, _) in zip(fig.subfigures(len(groups), 1, squeeze=False)[:, 0],
                                                          groups):
         axes = row.subplots(1, len(SCORE_METRICS), sharey=True)
+        # the whole of the normalized scale (wider only where a score or interval leaves it): a difference reads at
+        # its size, not at the width of a panel fitted to it
+        values = [x for r in rows if r[0] in methods for x in r[2:]]
         for ax, metric in zip(axes, SCORE_METRICS):
             for y, method in enumerate(methods[::-1]):  # the first method on top
                 _, _, v, lo, hi = next(r for r in rows if r[:2] == (method, metric))
                 ax.plot([lo, hi], [y, y], color=colors[method], lw=6, alpha=0.5, solid_capstyle="butt")
                 ax.plot([v], [y], color="k", marker="|", ms=12, mew=2)
-            # the whole of the normalized scale (wider only where a score or interval leaves it): a difference
-            # reads at its size, not at the width of a panel fitted to it
-            values = [x for r in rows if r[0] in methods for x in r[2:]]
             ax.set_xlim(min(0.0, *values) - 0.02, max(1.0, *values) + 0.02)
             for y, method in enumerate(methods[::-1]):
                 if matrices[method].shape[0] == 1:  # every resample the same

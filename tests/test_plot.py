@@ -742,7 +742,7 @@ def test_aggregate_figures_state_their_budget_and_keep_labels_apart(tmp_path, mo
     for ax in figures["aggregates.png"].axes:  # the whole normalized scale, not a span fitted to the estimates
         low, high = ax.get_xlim()
         assert low <= 0 and high >= 1 and high - low < 1.1
-    assert "95% stratified-bootstrap interval" in figures["aggregates.png"]._suptitle.get_text()
+    assert "95% stratified-bootstrap interval" in figures["aggregates.png"].get_suptitle()
     improvement, = figures["improvement.png"].axes
     assert [t.get_text() for t in improvement.get_yticklabels()][::-1] == [
         "P(RPO (alpha 0.5) > PPO)", "P(RPO (alpha 0.5) > RPO (alpha 0.01))", "P(RPO (alpha 0.01) > PPO)"]
@@ -752,7 +752,7 @@ def test_aggregate_figures_state_their_budget_and_keep_labels_apart(tmp_path, mo
     low, high = improvement.get_xlim()
     assert low <= 0 and high >= 1 and high - low < 1.1  # not 0.95-1.05 around its one point
     assert "1 seed, no interval" in [t.get_text() for t in improvement.texts]
-    assert figures["aggregates.png"]._suptitle.get_text().endswith("one seed a task: no interval")
+    assert figures["aggregates.png"].get_suptitle().endswith("one seed a task: no interval")
 
 
 def test_probability_of_improvement_is_rliables_to_the_bit_and_fast():
